@@ -1,0 +1,32 @@
+"""`rtctl` entry point: dispatches to one module per subcommand."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# subcommand -> module under rtctl.cli; each module has add_arguments(parser) and run(args) -> int
+SUBCOMMANDS = {
+    "sim": "Run a scenario in-process (controller and plant on a simulated clock).",
+    "demo": "Run the paper scenario and print the summary.",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rtctl", description="Skid-steer trajectory-tracking controller")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for name, help_text in SUBCOMMANDS.items():
+        module = importlib.import_module(f"rtctl.cli.{name}")
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args._module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,308 @@
+"""Scenario configuration: robot, controller, trajectory, terrain, plant, initial state.
+
+A scenario file composes the others: each section is either a mapping written inline or the
+path (relative to the scenario file) of a YAML file holding that section. Dotted overrides
+(``--set controller.rate_hz=500``) are applied to the composed tree before it is checked.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from .configio import ConfigError, FieldError, Sources, apply_override, build_dataclass, load_yaml, positive, to_plain
+
+G = 9.81  # m/s^2
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Vehicle data (paper section 5 for the ATRV-2)."""
+
+    name: str = "robot"
+    a: float = 0.37            # m, G to front axle
+    b: float = 0.55            # m, G to rear axle
+    t: float = 0.315           # m, half the track width (the paper's 2t = 0.63 m)
+    r: float = 0.2             # m, wheel radius
+    m: float = 116.0           # kg
+    I: float = 20.0            # kg m^2, yaw inertia about G
+    g: float = G               # m/s^2
+    motor_torque_limit: float = 125.0   # N m per motor (each side has two motors)
+    top_speed: float = 2.0     # m/s; faster trajectories are refused at load (Scenario.speed_check)
+
+    def check(self) -> None:
+        positive(self, "a", "b", "t", "r", "m", "I", "g", "motor_torque_limit", "top_speed")
+
+
+@dataclass(frozen=True)
+class LinearGains:
+    """Stabilizer (19): r = z_d''' + ka (z_d'' - z'') + kv (z_d' - z') + kp (z_d - z)."""
+
+    ka: float = 9.0
+    kv: float = 27.0
+    kp: float = 27.0
+
+    def closed_loop_poles(self) -> np.ndarray:
+        return np.roots([1.0, self.ka, self.kv, self.kp])
+
+
+@dataclass(frozen=True)
+class RobustGains:
+    """Stabilizer (22): C'(s) = (kv s + kp)(s + alpha)(s^2 + 2 zeta1 wn1 s + wn1^2)
+    (s^2 + 2 zeta2 wn2 s + wn2^2) / (s^3 (s + p1)(s + p2))."""
+
+    p1: float = 9.0
+    p2: float = 5.0
+    alpha: float = 1.5
+    wn1: float = 1.5
+    zeta1: float = 0.8
+    wn2: float = 1.0
+    zeta2: float = 1.0
+    kv: float = 65.0
+    kp: float = 97.5
+
+    def numerator(self) -> np.ndarray:
+        """Coefficients (highest power first) of the biproper factor's numerator."""
+        n = np.polymul([1.0, self.alpha], [1.0, 2 * self.zeta1 * self.wn1, self.wn1 ** 2])
+        return np.polymul(n, [1.0, 2 * self.zeta2 * self.wn2, self.wn2 ** 2])
+
+    def denominator(self) -> np.ndarray:
+        return np.polymul([1.0, 0.0, 0.0, 0.0], np.polymul([1.0, self.p1], [1.0, self.p2]))
+
+    def closed_loop_poles(self) -> np.ndarray:
+        """Roots of s^3 D(s) + (kv s + kp) N(s): the loop C'(s)/s^3 closed."""
+        char = np.polyadd(np.polymul([1.0, 0.0, 0.0, 0.0], self.denominator()),
+                          np.polymul([self.kv, self.kp], self.numerator()))
+        return np.roots(char)
+
+
+def _check_poles(poles: np.ndarray, key: str) -> None:
+    worst = max(poles, key=lambda p: p.real)
+    if worst.real >= 0:
+        shown = f"{worst.real:.4g}{worst.imag:+.4g}j"
+        raise FieldError(key, shown, "all closed-loop poles on the triple integrator in the left half plane "
+                         f"(pole {shown} has real part >= 0)")
+
+
+@dataclass(frozen=True)
+class Controller:
+    variant: Literal["paper"] = "paper"
+    d0: float = 0.18                # m, point D ahead of G; operative ICR constraint vy + d0 w = 0
+    rate_hz: float = 1000.0
+    stabilizer: Literal["robust", "linear"] = "robust"
+    linear: LinearGains = field(default_factory=LinearGains)
+    robust: RobustGains = field(default_factory=RobustGains)
+    mu_hat: float = 0.895
+    f_r_hat: float = 0.1
+    sign_eps: float = 0.01          # m/s, regularized sign tanh(v / eps) in the terrain compensation
+    # eta2 = -d0 w (yaw rate) or eta2 = vy (lateral velocity); see README "eta2 source".
+    eta2_source: Literal["yaw_rate", "lateral_velocity"] = "yaw_rate"
+    # 1/eta1 is replaced by eta1/eta1_min^2 for |eta1| < eta1_min: continuous, odd, bounded.
+    eta1_min: float = 0.2
+    anti_windup: bool = True
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def check(self) -> None:
+        positive(self, "d0", "sign_eps", "eta1_min")
+        if not 10.0 <= self.rate_hz <= 5000.0:
+            raise FieldError("rate_hz", self.rate_hz, "a rate within [10, 5000] Hz")
+        if not (self.mu_hat >= 0 and self.f_r_hat >= 0):
+            raise FieldError("mu_hat" if self.mu_hat < 0 else "f_r_hat",
+                             self.mu_hat if self.mu_hat < 0 else self.f_r_hat, "a non-negative number")
+        if self.stabilizer == "robust":
+            positive(self.robust, "p1", "p2")
+            _check_poles(self.robust.closed_loop_poles(), "robust")
+        else:
+            _check_poles(self.linear.closed_loop_poles(), "linear")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """The desired path of point D. Each kind uses its own keys:
+
+    - polynomial: ``x``, ``y`` coefficients in ascending powers of t; ``t_end``.
+    - spline: ``waypoints`` [[t, x, y], ...] (C2 cubic, clamped); ``start_velocity``, ``end_velocity``.
+    - circle: ``center``, ``radius``, ``speed`` (m/s, sign = direction), ``phase`` (rad).
+    - figure8: ``center``, ``size`` [A, B] (half-width along x, half-height along y), ``period``.
+    """
+
+    kind: Literal["polynomial", "spline", "circle", "figure8"] = "polynomial"
+    name: str = ""
+    x: tuple[float, ...] = ()
+    y: tuple[float, ...] = ()
+    t_end: float | None = None
+    waypoints: tuple[tuple[float, float, float], ...] = ()
+    start_velocity: tuple[float, float] = (0.0, 0.0)
+    end_velocity: tuple[float, float] = (0.0, 0.0)
+    center: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.0
+    speed: float = 0.0
+    phase: float = 0.0
+    size: tuple[float, float] = (0.0, 0.0)
+    period: float = 0.0
+
+    def check(self) -> None:
+        if self.kind == "polynomial":
+            if not self.x or not self.y:
+                raise FieldError("x" if not self.x else "y", list(self.x or self.y), "polynomial coefficients (ascending powers)")
+        elif self.kind == "spline":
+            if len(self.waypoints) < 2:
+                raise FieldError("waypoints", [list(w) for w in self.waypoints], "at least two [t, x, y] waypoints")
+            times = [w[0] for w in self.waypoints]
+            for i in range(1, len(times)):
+                if not times[i] > times[i - 1]:
+                    raise FieldError(f"waypoints[{i}][0]", times[i], f"a time after {times[i - 1]} (strictly increasing)")
+        elif self.kind == "circle":
+            positive(self, "radius")
+            if self.speed == 0:
+                raise FieldError("speed", self.speed, "a non-zero speed in m/s")
+        elif self.kind == "figure8":
+            positive(self, "period")
+            if not (self.size[0] > 0 and self.size[1] > 0):
+                raise FieldError("size", list(self.size), "two positive half-sizes [A, B] in m")
+        if self.t_end is not None and not self.t_end > 0:
+            raise FieldError("t_end", self.t_end, "a positive time in s")
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """Soil under the robot: constant, or a grid file (CSV with columns x, y, mu, f_r)."""
+
+    kind: Literal["constant", "grid"] = "constant"
+    name: str = ""
+    mu: float = 0.895
+    f_r: float = 0.1
+    file: str = ""                  # grid CSV, relative to the terrain YAML's folder
+    scale_mu: float = 1.0           # multiplies the soil everywhere (robustness sweeps)
+    scale_f_r: float = 1.0
+
+    def check(self) -> None:
+        if self.kind == "constant" and not (self.mu >= 0 and self.f_r >= 0):
+            raise FieldError("mu" if self.mu < 0 else "f_r", self.mu if self.mu < 0 else self.f_r, "a non-negative number")
+        if self.kind == "grid" and not self.file:
+            raise FieldError("file", self.file, "the path of a grid CSV (x, y, mu, f_r)")
+        positive(self, "scale_mu", "scale_f_r")
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The simulated vehicle: the full skid model (physics.md) or the reduced model (10)."""
+
+    model: Literal["full", "reduced"] = "full"
+    integrator: Literal["rk4", "euler"] = "rk4"
+    max_step_s: float = 0.0005      # sub-step bound; several sub-steps per control period
+    sign_eps: float = 0.01          # m/s, regularized sign tanh(v / eps) of the Coulomb terms
+
+    def check(self) -> None:
+        positive(self, "max_step_s", "sign_eps")
+
+
+@dataclass(frozen=True)
+class Initial:
+    X: float = 0.0
+    Y: float = 0.0
+    theta_deg: float = 0.0
+    vx: float = 0.0
+    vy: float = 0.0
+    w: float = 0.0
+    xi: float = 0.0
+
+    @property
+    def theta(self) -> float:
+        return math.radians(self.theta_deg)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "scenario"
+    duration_s: float = 10.0
+    settle_s: float = 10.0
+    robot: Robot = field(default_factory=Robot)
+    controller: Controller = field(default_factory=Controller)
+    trajectory: Trajectory = field(default_factory=Trajectory)
+    terrain: Terrain = field(default_factory=Terrain)
+    plant: Plant = field(default_factory=Plant)
+    initial: Initial = field(default_factory=Initial)
+    # A trajectory faster than robot.top_speed is refused; "warn" accepts it (the paper's own
+    # trajectory reaches 5 m/s at t = 50 s) and the summary says so.
+    speed_check: Literal["refuse", "warn"] = "refuse"
+    # Not a YAML key: the folder that relative paths (terrain grid files) resolve against.
+    base_dir: str = field(default=".", compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False)
+
+    def check(self) -> None:
+        positive(self, "duration_s")
+        if not 0 <= self.settle_s < self.duration_s:
+            raise FieldError("settle_s", self.settle_s, f"a time in [0, duration_s = {self.duration_s})")
+        if not 0 < self.controller.d0 < self.robot.a:
+            raise FieldError("controller.d0", self.controller.d0, f"0 < d0 < a = {self.robot.a} m (ICR inside the wheelbase)")
+        te = self.trajectory.t_end
+        if self.trajectory.kind == "spline":
+            te = self.trajectory.waypoints[-1][0]
+        if te is not None and self.duration_s > te + 1e-9:
+            raise FieldError("duration_s", self.duration_s, f"at most the trajectory's end time {te} s")
+
+    def to_dict(self) -> dict:
+        d = to_plain(self)
+        d.pop("base_dir", None)
+        d.pop("warnings", None)
+        return d
+
+
+SECTIONS = ("robot", "controller", "trajectory", "terrain", "plant", "initial")
+
+
+def compose(path: str | Path) -> tuple[dict, Sources, Path]:
+    """Read a scenario file and inline its section files; remember where each came from."""
+    path = Path(path)
+    tree = load_yaml(path)
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: <top>: {tree!r}: expected a mapping (a scenario)")
+    sources = Sources(str(path))
+    base = path.parent
+    for section in SECTIONS:
+        ref = tree.get(section)
+        if isinstance(ref, str):
+            sub = (base / ref).resolve()
+            data = load_yaml(sub)
+            if data is not None and not isinstance(data, dict):
+                raise ConfigError(f"{sub}: <top>: {data!r}: expected a mapping ({section})")
+            tree[section] = data or {}
+            sources.set(section, str(sub))
+            if section == "terrain":
+                tree["terrain"].setdefault("file", "")
+                if tree["terrain"]["file"]:
+                    tree["terrain"]["file"] = str((sub.parent / tree["terrain"]["file"]).resolve())
+    return tree, sources, base
+
+
+def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Load, compose, override, check. Raises ConfigError with a precise message."""
+    tree, sources, base = compose(path)
+    tree.setdefault("name", Path(path).stem)
+    for assignment in overrides:
+        apply_override(tree, assignment, sources)
+    scenario = build_dataclass(Scenario, tree, "", sources)
+    scenario = replace(scenario, base_dir=str(base))
+    # Trajectory feasibility needs the robot: checked here so the error names the trajectory.
+    from .trajectory import check_feasible, make_trajectory
+    try:
+        check_feasible(make_trajectory(scenario.trajectory), scenario.robot, scenario.duration_s)
+    except FieldError as exc:
+        if scenario.speed_check == "warn":
+            return replace(scenario, warnings=(f"trajectory: {exc.value} exceeds robot.top_speed = "
+                                               f"{scenario.robot.top_speed} m/s (accepted: speed_check: warn)",))
+        raise ConfigError(f"{sources.of('trajectory')}: trajectory.{exc.key}: {exc.value}: expected {exc.expected}") from None
+    if scenario.terrain.kind == "grid":
+        from .terrain import load_grid
+        try:
+            load_grid(scenario.terrain.file)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"{sources.of('terrain')}: terrain.file: {scenario.terrain.file!r}: expected a readable grid CSV ({exc})") from None
+    return scenario
