@@ -116,7 +116,11 @@ class Controller:
             raise FieldError("mu_hat" if self.mu_hat < 0 else "f_r_hat",
                              self.mu_hat if self.mu_hat < 0 else self.f_r_hat, "a non-negative number")
         if self.stabilizer == "robust":
-            positive(self.robust, "p1", "p2")
+            for name in ("p1", "p2"):
+                if not getattr(self.robust, name) > 0:
+                    raise FieldError(f"robust.{name}", getattr(self.robust, name), "a positive pole (rad/s)")
+            if self.robust.p1 == self.robust.p2:
+                raise FieldError("robust.p2", self.robust.p2, "a pole distinct from p1")
             _check_poles(self.robust.closed_loop_poles(), "robust")
         else:
             _check_poles(self.linear.closed_loop_poles(), "linear")

@@ -41,9 +41,17 @@ class Sources:
     def of(self, keypath: str) -> str:
         best, best_len = self.default, -1
         for prefix, src in self.by_prefix.items():
-            if (keypath == prefix or keypath.startswith(prefix + ".") or keypath.startswith(prefix + "[")) and len(prefix) > best_len:
+            if _under(keypath, prefix) and len(prefix) > best_len:
                 best, best_len = src, len(prefix)
+        # a value checked as a whole (e.g. the stabilizer's poles) may come from overrides below it
+        below = [src for prefix, src in self.by_prefix.items() if prefix != keypath and _under(prefix, keypath) and src.startswith("--set")]
+        if below:
+            best += " (with " + ", ".join(below) + ")"
         return best
+
+
+def _under(keypath: str, prefix: str) -> bool:
+    return keypath == prefix or keypath.startswith(prefix + ".") or keypath.startswith(prefix + "[")
 
 
 def error(sources: Sources, keypath: str, value: Any, expected: str) -> ConfigError:

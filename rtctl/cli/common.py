@@ -1,0 +1,59 @@
+"""Pieces shared by the subcommands: scenario arguments, summaries, errors."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..configio import ConfigError
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+
+
+def add_scenario_arguments(parser, positional: bool = True) -> None:
+    if positional:
+        parser.add_argument("scenario", help="scenario YAML (e.g. config/scenarios/paper.yaml) or a shipped scenario's name")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="dotted override, e.g. --set controller.rate_hz=500 (repeatable)")
+
+
+def scenario_path(name: str) -> Path:
+    p = Path(name)
+    if p.exists() or p.suffix in (".yaml", ".yml"):
+        return p
+    return CONFIG_DIR / "scenarios" / f"{name}.yaml"
+
+
+def load(args):
+    """Load the scenario or print the config error and return None."""
+    from ..config import load_scenario
+    try:
+        return load_scenario(scenario_path(args.scenario), args.overrides)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None if math.isnan(v) else v
+    return v
+
+
+def print_summary(summary: dict, as_json: bool, warnings=()) -> None:
+    if as_json:
+        out = {k: _clean(v) for k, v in summary.items()}
+        if warnings:
+            out["warnings"] = list(warnings)
+        print(json.dumps(out, allow_nan=True))
+        return
+    for w in warnings:
+        print(f"warning: {w}")
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        if isinstance(v, float):
+            v = f"{v:.4f}"
+        elif isinstance(v, list):
+            v = ", ".join(f"{x:.1f}" if isinstance(x, float) else str(x) for x in v)
+        print(f"{k:<{width}}  {v}")

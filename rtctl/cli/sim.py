@@ -1,0 +1,31 @@
+"""`rtctl sim SCENARIO`: controller and plant in one process on a simulated clock."""
+from __future__ import annotations
+
+from .common import add_scenario_arguments, load, print_summary
+
+
+def add_arguments(parser) -> None:
+    add_scenario_arguments(parser)
+    parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP flight record")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run_sim(scenario, log_path=None):
+    """Plain function behind the command: returns the SimResult."""
+    from ..sim import simulate
+    if log_path is None:
+        return simulate(scenario)
+    from ..simlog import SimRecorder
+    with SimRecorder(log_path, scenario, source="sim") as rec:
+        result = simulate(scenario, recorder=rec)
+        rec.finish(result)
+    return result
+
+
+def run(args) -> int:
+    scenario = load(args)
+    if scenario is None:
+        return 2
+    result = run_sim(scenario, args.log)
+    print_summary(result.summary(), args.json, scenario.warnings)
+    return 1 if result.diverged else 0

@@ -1,0 +1,27 @@
+import json
+import subprocess
+import sys
+
+from conftest import ROOT, SCENARIOS
+
+KEYS = {"scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
+        "peak_motor_torque_nm", "saturation_fraction", "diverged"}
+
+
+def rtctl(*args):
+    return subprocess.run([sys.executable, "-m", "rtctl.cli.main", *args], capture_output=True, text=True, cwd=ROOT, timeout=300)
+
+
+def test_sim_json_summary():
+    p = rtctl("sim", str(SCENARIOS / "paper-constant.yaml"), "--set", "duration_s=12", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert KEYS <= out.keys()
+    assert out["duration_s"] == 12 and out["rate_hz"] == 500 and out["diverged"] is False
+    assert 0 < out["rms_error_m"] < 0.05
+
+
+def test_sim_bad_override_exits_2_with_message():
+    p = rtctl("sim", "paper", "--set", "controller.d0=0.9")
+    assert p.returncode == 2
+    assert "controller.d0" in p.stderr and "0 < d0 < a" in p.stderr and "Traceback" not in p.stderr
