@@ -100,6 +100,9 @@ class Controller:
     sign_eps: float = 0.01          # m/s, regularized sign tanh(v / eps) in the terrain compensation
     # eta2 = -d0 w (yaw rate) or eta2 = vy (lateral velocity); see README "eta2 source".
     eta2_source: Literal["yaw_rate", "lateral_velocity"] = "yaw_rate"
+    # Velocities the terrain compensation R_x, F_y, M_r is evaluated on: the measured body
+    # velocities, or the constrained ones (eta1, eta2, -eta2/d0); see README.
+    compensation: Literal["measured", "constrained"] = "measured"
     # 1/eta1 is replaced by eta1/eta1_min^2 for |eta1| < eta1_min: continuous, odd, bounded.
     eta1_min: float = 0.2
     anti_windup: bool = True

@@ -61,6 +61,7 @@ class TrackingController:
         self.k = ForceCoefficients.of(robot)
         self.mu_hat, self.fr_hat, self.eps = cfg.mu_hat, cfg.f_r_hat, cfg.sign_eps
         self.use_yaw = cfg.eta2_source == "yaw_rate"
+        self.comp_measured = cfg.compensation == "measured"
         self.eta1_min = cfg.eta1_min
         self.linear = cfg.stabilizer == "linear"
         self.stab = LinearStabilizer(cfg.linear) if self.linear else RobustStabilizer(cfg.robust, self.T)
@@ -106,7 +107,10 @@ class TrackingController:
         u1 = xi
         u2 = d0 * inv1 * (s * r1 - c * r2) - 2.0 * inv1 * xi * eta2
         # static feedback (12), erratum 1, with the terrain compensation
-        R_x, F_y, M_r = resistive_forces(self.k, vx, vy, w, self.mu_hat, self.fr_hat, self.eps)
+        if self.comp_measured:
+            R_x, F_y, M_r = resistive_forces(self.k, vx, vy, w, self.mu_hat, self.fr_hat, self.eps)
+        else:
+            R_x, F_y, M_r = resistive_forces(self.k, eta1, eta2, -eta2 / d0, self.mu_hat, self.fr_hat, self.eps)
         A = m * u1 + (m / d0) * eta2 * eta2 + R_x
         B = (m + self.I / (d0 * d0)) * u2 - (m / d0) * eta1 * eta2 + F_y - M_r / d0
         ra = 0.5 * self.r * A

@@ -21,5 +21,6 @@ mu_hat: 0.895          # constant soil estimates of section 5
 f_r_hat: 0.1
 sign_eps: 0.01         # m/s, regularized sign in the terrain compensation
 eta2_source: yaw_rate  # eta2 = -d0 w; see README
+compensation: measured # terrain compensation on the measured body velocities; see README
 eta1_min: 0.2          # m/s, regularization of 1/eta1 near standstill
 anti_windup: true

@@ -15,7 +15,7 @@ def run_sim(scenario, log_path=None):
     from ..sim import simulate
     if log_path is None:
         return simulate(scenario)
-    from ..simlog import SimRecorder
+    from ..flightlog import SimRecorder
     with SimRecorder(log_path, scenario, source="sim") as rec:
         result = simulate(scenario, recorder=rec)
         rec.finish(result)
