@@ -226,6 +226,171 @@ class Initial:
 
 
 @dataclass(frozen=True)
+class SignalNoise:
+    """Measurement error of one signal: Gaussian sigma, plus bounded uniform noise in
+    [-peak, peak], plus a constant bias (units of the signal)."""
+
+    sigma: float = 0.0
+    peak: float = 0.0
+    bias: float = 0.0
+
+    def check(self) -> None:
+        if self.sigma < 0 or self.peak < 0:
+            raise FieldError("sigma" if self.sigma < 0 else "peak", min(self.sigma, self.peak), "a non-negative number")
+
+
+@dataclass(frozen=True)
+class EstimateSensor:
+    """State estimates as the robot's estimator publishes them (pose, body velocities)."""
+
+    rate_hz: float = 0.0        # 0: one set per controller tick
+    delay_s: float = 0.0        # age of every estimate when it is published
+    jitter_s: float = 0.0       # extra age, uniform in [0, jitter_s]
+    dropout: float = 0.0        # probability that a set is lost
+    X: SignalNoise = field(default_factory=SignalNoise)
+    Y: SignalNoise = field(default_factory=SignalNoise)
+    theta: SignalNoise = field(default_factory=SignalNoise)
+    vx: SignalNoise = field(default_factory=SignalNoise)
+    vy: SignalNoise = field(default_factory=SignalNoise)
+    w: SignalNoise = field(default_factory=SignalNoise)
+
+    def check(self) -> None:
+        if self.rate_hz < 0 or self.delay_s < 0 or self.jitter_s < 0:
+            bad = next(k for k in ("rate_hz", "delay_s", "jitter_s") if getattr(self, k) < 0)
+            raise FieldError(bad, getattr(self, bad), "a non-negative number")
+        if not 0 <= self.dropout < 1:
+            raise FieldError("dropout", self.dropout, "a probability in [0, 1)")
+
+
+@dataclass(frozen=True)
+class Gps:
+    rate_hz: float = 10.0
+    delay_s: float = 0.1
+    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.05))
+    dropout: float = 0.0
+
+    def check(self) -> None:
+        positive(self, "rate_hz")
+
+
+@dataclass(frozen=True)
+class Gyro:
+    """Yaw rate at the controller rate."""
+
+    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.005))
+
+
+@dataclass(frozen=True)
+class Wheels:
+    """Wheel speeds (rad/s) from the drives, per side, at the controller rate."""
+
+    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.02))
+
+
+@dataclass(frozen=True)
+class Sensors:
+    """What the robot measures: state estimates (default) or raw GPS, gyro and wheel speeds."""
+
+    mode: Literal["estimates", "raw"] = "estimates"
+    seed: int = 0
+    estimates: EstimateSensor = field(default_factory=EstimateSensor)
+    gps: Gps = field(default_factory=Gps)
+    gyro: Gyro = field(default_factory=Gyro)
+    wheels: Wheels = field(default_factory=Wheels)
+
+
+EVENT_KINDS = ("delay", "noise", "freeze", "bus_drop", "corrupt", "replay", "motor_fail", "soil_patch", "estop")
+
+
+@dataclass(frozen=True)
+class Event:
+    """A scripted change at ``at_s`` (plant time), lasting ``duration_s`` (0: to the end).
+
+    - delay: estimates age ``delay_s``; noise: position noise ``sigma``/``peak`` (m);
+    - freeze: estimates stop changing (the estimator hangs but keeps publishing);
+    - bus_drop: nothing is sent or received by the simulator;
+    - corrupt: a ``fraction`` of the simulator's frames get a flipped bit;
+    - replay: the simulator re-sends old torque frames to the drives (must not feed the watchdog);
+    - motor_fail: motor ``motor`` (1 FL, 2 FR, 3 RR, 4 RL) produces ``gain`` x its torque;
+    - soil_patch: soil ``mu``, ``f_r`` within ``radius`` of ``center``;
+    - estop: the emergency stop frame is sent.
+    """
+
+    at_s: float = 0.0
+    kind: Literal["delay", "noise", "freeze", "bus_drop", "corrupt", "replay", "motor_fail", "soil_patch", "estop"] = "delay"
+    duration_s: float = 0.0
+    delay_s: float = 0.0
+    sigma: float = 0.0
+    peak: float = 0.0
+    fraction: float = 1.0
+    motor: int = 1
+    gain: float = 0.0
+    center: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.0
+    mu: float = 0.0
+    f_r: float = 0.0
+
+    def check(self) -> None:
+        if self.at_s < 0 or self.duration_s < 0:
+            raise FieldError("at_s" if self.at_s < 0 else "duration_s", min(self.at_s, self.duration_s), "a time >= 0 s")
+        if self.kind == "motor_fail" and self.motor not in (1, 2, 3, 4):
+            raise FieldError("motor", self.motor, "a motor number 1 (FL), 2 (FR), 3 (RR) or 4 (RL)")
+        if self.kind == "soil_patch":
+            positive(self, "radius")
+        if not 0 < self.fraction <= 1:
+            raise FieldError("fraction", self.fraction, "a fraction in (0, 1]")
+
+    def active(self, t: float) -> bool:
+        return t >= self.at_s and (self.duration_s == 0 or t < self.at_s + self.duration_s)
+
+
+@dataclass(frozen=True)
+class Bus:
+    """The python-can bus (``can.Bus(interface=..., channel=...)``)."""
+
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 1_000_000
+    hop_limit: int = 0
+    receive_own_messages: bool = False
+    extra: dict = field(default_factory=dict, hash=False)
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """The controller node on the robot: watchdogs, faults, safe stop, real-time settings."""
+
+    stale_periods: int = 25          # no estimate newer than this many periods: stale-estimate fault
+    invalid_limit: int = 20          # rejected estimate frames within one second: invalid-estimate fault
+    max_tracking_error_m: float = 1.5
+    singular_speed: float = 0.3      # |eta1| < eta1_min while the reference moves faster: singularity fault
+    safe_stop: Literal["zero", "ramp"] = "zero"
+    ramp_s: float = 0.5              # safe_stop: ramp -- torques go linearly to zero over this time
+    sched_priority: int = 0          # SCHED_FIFO priority (1-99); 0: normal scheduling
+    cpu: int = -1                    # pin to this CPU; -1: no affinity
+    mlockall: bool = False
+    dma_latency: bool = False        # hold /dev/cpu_dma_latency at 0 while running
+    spin_us: int = 0                 # sleep to this many us before the deadline, then spin
+
+    def check(self) -> None:
+        positive(self, "stale_periods", "invalid_limit", "max_tracking_error_m", "ramp_s")
+        if not 0 <= self.sched_priority <= 99:
+            raise FieldError("sched_priority", self.sched_priority, "0 (off) or a SCHED_FIFO priority 1-99")
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """The simulator of the drives and sensors (`firmware-sim`)."""
+
+    watchdog_s: float = 0.05         # no valid fresh command for this long: drives to zero torque
+    drive_status_hz: float = 50.0
+    lockstep_timeout_s: float = 1.0  # lock-step: wait this long for a tick's commands
+
+    def check(self) -> None:
+        positive(self, "watchdog_s", "drive_status_hz", "lockstep_timeout_s")
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str = "scenario"
     duration_s: float = 10.0
@@ -236,6 +401,13 @@ class Scenario:
     terrain: Terrain = field(default_factory=Terrain)
     plant: Plant = field(default_factory=Plant)
     initial: Initial = field(default_factory=Initial)
+    sensors: Sensors = field(default_factory=Sensors)
+    events: tuple[Event, ...] = ()
+    bus: Bus = field(default_factory=Bus)
+    runtime: Runtime = field(default_factory=Runtime)
+    firmware: Firmware = field(default_factory=Firmware)
+    # Expected end of a fault scenario (checked by the HIL suite): controller state and fault.
+    expect: dict = field(default_factory=dict, hash=False)
     # A trajectory faster than robot.top_speed is refused; "warn" accepts it (the paper's own
     # trajectory reaches 5 m/s at t = 50 s) and the summary says so.
     speed_check: Literal["refuse", "warn"] = "refuse"
@@ -262,7 +434,7 @@ class Scenario:
         return d
 
 
-SECTIONS = ("robot", "controller", "trajectory", "terrain", "plant", "initial")
+SECTIONS = ("robot", "controller", "trajectory", "terrain", "plant", "initial", "sensors", "bus", "runtime", "firmware")
 
 
 def compose(path: str | Path) -> tuple[dict, Sources, Path]:

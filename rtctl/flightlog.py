@@ -92,10 +92,11 @@ class SimRecorder:
     def event(self, t: float, level: str, text: str) -> None:
         self.rec.put(self.ch_events, int(t * NS), log_message(int(t * NS), level, text, name="rtctl.sim"))
 
-    def tick(self, t, k, out, x, stab_state, plant) -> None:
+    def tick(self, t, k, out, est, x, stab_state, plant) -> None:
+        """One tick: the controller's view (estimate ``est``) and the truth ``x``."""
         t_ns = int(round(t * NS))
         rec = self.rec
-        rec.put(self.ch_tick, t_ns, tick_tuple(out, k, "RUNNING", None, None, x, 0.0, stab_state))
+        rec.put(self.ch_tick, t_ns, tick_tuple(out, k, "RUNNING", None, None, est, 0.0, stab_state))
         zx, zy = plant.point_d(self.d0)
         rec.put(self.ch_truth, t_ns, (t, x[0], x[1], x[2], x[3], x[4], x[5], zx, zy, plant.mu, plant.f_r,
                                       tuple(plant.applied), plant.on_terrain))

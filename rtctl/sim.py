@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass, field
 
 from firmware_sim.plant import make_plant
+from firmware_sim.sensors import EstimateStream
 
 from .config import Scenario
 from .controller import TrackingController
@@ -67,10 +68,15 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
     ts, errs, path = [], [], []
     e = 0.0
     k = 0
+    sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)
+    est = None
     for k in range(n):
         t = k * T
         x = plant.full_state()
-        out = ctrl.step(t, *x)
+        m = sensors.update(t, x)
+        if m is not None or est is None:
+            est = m[1] if m is not None else x  # before the first estimate arrives: the initial state
+        out = ctrl.step(t, *est)
         zx, zy = plant.point_d(d0)
         ref = out.ref
         e = math.hypot(ref[0] - zx, ref[1] - zy)
@@ -89,7 +95,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
                 peak[i] = a
         sat += out.saturated
         if recorder is not None:
-            recorder.tick(t, k, out, x, ctrl.stabilizer_state(), plant)
+            recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant)
         if keep_path:
             ts.append(t)
             errs.append(e)
