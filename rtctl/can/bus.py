@@ -1,0 +1,228 @@
+"""Bus set-up: a validated :class:`BusConfig`, ``make_bus(cfg)``, and an echo-filtering node.
+
+Transports are opened only through ``can.Bus(..., ignore_config=True)`` so that a
+developer's ``~/.canrc`` or ``CAN_INTERFACE`` cannot redirect the robot or a test.
+
+* robot: ``socketcan`` on ``can0`` (the default). The bitrate of a SocketCAN link is set by
+  ``ip link set can0 type can bitrate 1000000``; python-can ignores it for socketcan.
+* one process: ``virtual`` (python-can's in-process bus).
+* several processes on one host: ``udp_multicast`` on an interface-local ``ff11:`` IPv6 group
+  with ``hop_limit=0``, so that no packet can leave the host. Anything else is refused.
+
+udp_multicast hands a node its own frames back. :class:`EchoFilter` drops them by
+remembering the (id, data) of recently sent frames: since every frame carries an alive
+counter and a CRC, its bytes are unique per ID within the 15-frame counter period, so an
+echo cannot be mistaken for another node's frame (and on CAN each ID has one sender).
+"""
+from __future__ import annotations
+
+import ipaddress
+import time
+from collections import deque
+from dataclasses import dataclass, field, fields
+from types import MappingProxyType
+from typing import Any, Iterable, Mapping
+
+import can
+
+from .codec import Codec, FrameValidator
+
+#: Host-local (interface-local scope) default group for udp_multicast between processes.
+HOST_LOCAL_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+UDP_MULTICAST = "udp_multicast"
+_RESERVED_EXTRA = {"interface", "channel", "bitrate", "receive_own_messages", "hop_limit",
+                   "ignore_config", "fd"}
+
+
+class BusConfigError(ValueError):
+    """A bus configuration value is wrong; the message names key path, value and expectation."""
+
+
+def _check_multicast_group(channel: str, where: str) -> None:
+    try:
+        addr = ipaddress.IPv6Address(channel)
+    except ValueError:
+        addr = None
+    if addr is None or not channel.lower().startswith("ff11:"):
+        raise BusConfigError(
+            f"{where}: {channel!r} is not allowed for udp_multicast; expected an interface-local "
+            f"IPv6 group ff11:..., e.g. {HOST_LOCAL_GROUP!r} (IPv4 and ff15: groups can leave the host)")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where the CAN frames go. Validated on construction (BusConfigError, a ValueError).
+
+    ``extra`` holds further keyword arguments for ``can.Bus`` (e.g. ``port`` for
+    udp_multicast, ``rx_queue_size`` for virtual); it is stored read-only.
+    """
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 1_000_000
+    receive_own_messages: bool = False
+    hop_limit: int = 0
+    extra: Mapping[str, Any] = field(default_factory=dict, hash=False)
+
+    def __post_init__(self) -> None:
+        self._validate("bus")
+        object.__setattr__(self, "extra", MappingProxyType(dict(self.extra)))
+
+    def _validate(self, path: str) -> None:
+        def need(key, ok, expected):
+            if not ok:
+                v = getattr(self, key)
+                raise BusConfigError(f"{path}.{key}: got {v!r} ({type(v).__name__}), expected {expected}")
+
+        need("interface", isinstance(self.interface, str) and self.interface != "", "a python-can interface name")
+        need("channel", isinstance(self.channel, str) and self.channel != "", "a channel name (str)")
+        need("bitrate", type(self.bitrate) is int and self.bitrate > 0, "a positive int (bit/s)")
+        need("receive_own_messages", isinstance(self.receive_own_messages, bool), "true or false")
+        need("hop_limit", type(self.hop_limit) is int, "an int")
+        need("extra", isinstance(self.extra, Mapping) and all(isinstance(k, str) for k in self.extra),
+             "a mapping of str keys")
+        clash = _RESERVED_EXTRA & set(self.extra)
+        if clash:
+            raise BusConfigError(f"{path}.extra: keys {sorted(clash)} are set by BusConfig itself")
+        if self.interface == UDP_MULTICAST:
+            _check_multicast_group(self.channel, f"{path}.channel")
+            if self.hop_limit != 0:
+                raise BusConfigError(f"{path}.hop_limit: got {self.hop_limit!r}, expected 0 for "
+                                     "udp_multicast (packets must not leave the host)")
+            if self.receive_own_messages:
+                raise BusConfigError(f"{path}.receive_own_messages: udp_multicast cannot do this "
+                                     "(it always echoes; see EchoFilter); expected false")
+
+    @classmethod
+    def from_mapping(cls, data: Any, path: str = "bus") -> "BusConfig":
+        """Build from a parsed YAML/JSON mapping. Unknown keys are errors. If ``interface`` is
+        udp_multicast and no channel is given, the channel defaults to HOST_LOCAL_GROUP."""
+        if not isinstance(data, Mapping):
+            raise BusConfigError(f"{path}: got {data!r} ({type(data).__name__}), expected a mapping")
+        known = [f.name for f in fields(cls)]
+        for key in data:
+            if key not in known:
+                raise BusConfigError(f"{path}.{key}: unknown key (value {data[key]!r}); "
+                                     f"expected one of {', '.join(known)}")
+        kw = dict(data)
+        if kw.get("interface") == UDP_MULTICAST and "channel" not in kw:
+            kw["channel"] = HOST_LOCAL_GROUP
+        if kw.get("extra") is None:
+            kw.pop("extra", None)
+        try:
+            return cls(**kw)
+        except BusConfigError as e:  # report the caller's key path
+            msg = str(e)
+            raise BusConfigError(path + msg[3:] if msg.startswith("bus") else msg) from None
+
+    @classmethod
+    def from_yaml(cls, text: str, path: str = "bus") -> "BusConfig":
+        """Parse YAML text holding the bus mapping (e.g. ``interface: virtual``)."""
+        import yaml
+
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise BusConfigError(f"{path}: not valid YAML: {e}") from None
+        return cls.from_mapping({} if data is None else data, path)
+
+
+def make_bus(cfg: BusConfig) -> can.BusABC:
+    """Open the bus described by ``cfg`` (always via ``can.Bus`` with ``ignore_config=True``)."""
+    kw: dict[str, Any] = dict(cfg.extra)
+    if cfg.interface == UDP_MULTICAST:
+        kw.update(hop_limit=cfg.hop_limit, fd=False)  # classic CAN only: FD frames are dropped
+    else:
+        kw.update(bitrate=cfg.bitrate, receive_own_messages=cfg.receive_own_messages)
+    return can.Bus(interface=cfg.interface, channel=cfg.channel, ignore_config=True, **kw)
+
+
+class EchoFilter:
+    """Recognises our own frames coming back (udp_multicast echoes every frame it sends).
+
+    ``sent(id, data)`` before/after sending; ``is_echo(id, data)`` is True once per sent frame.
+    ``depth`` frames per ID are remembered (more than the 15-frame counter period), so a
+    reader may lag that many own frames behind before echoes leak through.
+    """
+
+    def __init__(self, depth: int = 64):
+        self.depth = depth
+        self._sent: dict[int, deque] = {}
+        self.echoes = 0
+
+    def sent(self, can_id: int, data) -> None:
+        q = self._sent.get(can_id)
+        if q is None:
+            q = self._sent[can_id] = deque(maxlen=self.depth)
+        q.append(bytes(data))
+
+    def is_echo(self, can_id: int, data) -> bool:
+        q = self._sent.get(can_id)
+        if q:
+            b = bytes(data)
+            try:
+                q.remove(b)
+            except ValueError:
+                return False
+            self.echoes += 1
+            return True
+        return False
+
+    def own_id(self, can_id: int) -> bool:
+        """True if we send this ID (then a non-echo frame on it comes from a second sender)."""
+        return can_id in self._sent
+
+
+class CanNode:
+    """A bus plus codec: sends with per-ID counters, receives validated frames, drops echoes.
+
+    ``recv(timeout)`` returns ``(name, values)`` of the next valid frame or None on timeout.
+    Rejected frames are counted in ``validator.rejects``; own echoes in ``echo.echoes`` and are
+    not rejects. A frame on one of our own IDs that is not an echo is counted in
+    ``foreign_own_id`` (another node sends our ID: a wiring/config fault) and dropped.
+    """
+
+    def __init__(self, bus: can.BusABC, codec: Codec, *, echo_filter: bool = False,
+                 max_delta: int = 2):
+        from .codec import Transmitter
+
+        self.bus = bus
+        self.codec = codec
+        self.tx = Transmitter(codec)
+        self.validator = FrameValidator(codec, max_delta)
+        self.echo = EchoFilter() if echo_filter else None
+        self.foreign_own_id = 0
+
+    def send_frames(self, frames: Iterable[tuple[int, bytes]], timeout: float | None = None) -> None:
+        for can_id, data in frames:
+            if self.echo is not None:
+                self.echo.sent(can_id, data)
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                          timeout=timeout)
+
+    def send(self, name: str, values, timeout: float | None = None) -> None:
+        self.send_frames((self.tx.frame(name, values),), timeout)
+
+    def recv(self, timeout: float | None = 0.0) -> tuple[str, tuple] | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                return None
+            if self.echo is not None:
+                if self.echo.is_echo(msg.arbitration_id, msg.data):
+                    continue
+                if self.echo.own_id(msg.arbitration_id):
+                    self.foreign_own_id += 1
+                    continue
+            r = self.validator.check_message(msg)
+            if r is not None:
+                return r
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
+def make_node(cfg: BusConfig, codec: Codec, max_delta: int = 2) -> CanNode:
+    """``make_bus`` plus a :class:`CanNode`; the echo filter is on for udp_multicast."""
+    return CanNode(make_bus(cfg), codec, echo_filter=cfg.interface == UDP_MULTICAST, max_delta=max_delta)

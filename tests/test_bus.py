@@ -1,0 +1,221 @@
+"""Tests of the bus configuration, make_bus, the echo filter and round trips on virtual and
+udp_multicast (interface-local ff11: group, hop_limit 0: nothing leaves the host)."""
+from __future__ import annotations
+
+import socket
+import uuid
+
+import can
+import pytest
+
+from rtctl.can.bus import (HOST_LOCAL_GROUP, BusConfig, BusConfigError, CanNode, EchoFilter,
+                           make_bus, make_node)
+from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, TorqueAssembler
+
+TIMEOUT = 5.0  # generous: only bounds a failing test, never a measured quantity
+
+
+@pytest.fixture(scope="module")
+def codec():
+    return Codec.from_dbc()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.bind(("::", 0))
+        return s.getsockname()[1]
+
+
+def unique_group() -> str:
+    return "ff11::" + ":".join(f"{x:x}" for x in uuid.uuid4().fields[1:4])
+
+
+# ----------------------------------------------------------------------------- config
+
+def test_defaults_are_the_robot():
+    cfg = BusConfig()
+    assert (cfg.interface, cfg.channel, cfg.bitrate, cfg.receive_own_messages, cfg.hop_limit) == \
+        ("socketcan", "can0", 1_000_000, False, 0)
+    assert dict(cfg.extra) == {} and hash(cfg) == hash(BusConfig())
+
+
+def test_host_local_group_constant():
+    assert HOST_LOCAL_GROUP.startswith("ff11:")
+    BusConfig(interface="udp_multicast", channel=HOST_LOCAL_GROUP)
+
+
+@pytest.mark.parametrize("channel", ["ff15:7079:7468:6f6e:6465:6d6f:6d63:6173", "239.74.163.2",
+                                     "ff02::1", "ff11", "ff11::zz", "can0", "::1"])
+def test_udp_multicast_refuses_groups_that_can_leave_the_host(channel):
+    with pytest.raises(ValueError, match=r"bus\.channel: .*ff11"):
+        BusConfig(interface="udp_multicast", channel=channel)
+
+
+@pytest.mark.parametrize("hop", [1, 255, -1])
+def test_udp_multicast_refuses_hop_limit_other_than_zero(hop):
+    with pytest.raises(ValueError, match=r"bus\.hop_limit: got .*expected 0"):
+        BusConfig(interface="udp_multicast", channel=HOST_LOCAL_GROUP, hop_limit=hop)
+
+
+def test_udp_multicast_refuses_receive_own_messages():
+    with pytest.raises(ValueError, match="receive_own_messages"):
+        BusConfig(interface="udp_multicast", channel=HOST_LOCAL_GROUP, receive_own_messages=True)
+
+
+def test_mapping_defaults_udp_channel_to_host_local_group():
+    cfg = BusConfig.from_mapping({"interface": "udp_multicast", "extra": {"port": 43200}})
+    assert cfg.channel == HOST_LOCAL_GROUP and cfg.extra["port"] == 43200
+
+
+def test_yaml_round_trip():
+    cfg = BusConfig.from_yaml("interface: virtual\nchannel: sim0\nbitrate: 500000\nextra:\n  rx_queue_size: 64\n")
+    assert cfg == BusConfig("virtual", "sim0", 500_000, extra={"rx_queue_size": 64})
+    assert BusConfig.from_yaml("") == BusConfig()
+
+
+@pytest.mark.parametrize("text, match", [
+    ("interface: virtual\nbitrat: 5", r"^robot\.bus\.bitrat: unknown key \(value 5\); expected one of interface, channel"),
+    ("bitrate: fast", r"^robot\.bus\.bitrate: got 'fast' \(str\), expected a positive int"),
+    ("bitrate: 0", r"^robot\.bus\.bitrate: got 0 \(int\), expected a positive int"),
+    ("bitrate: true", r"^robot\.bus\.bitrate: got True \(bool\)"),
+    ("receive_own_messages: 1", r"^robot\.bus\.receive_own_messages: got 1 \(int\), expected true or false"),
+    ("channel: 5", r"^robot\.bus\.channel: got 5 \(int\)"),
+    ("interface: ''", r"^robot\.bus\.interface: got ''"),
+    ("extra: [1, 2]", r"^robot\.bus\.extra: got \[1, 2\] \(list\), expected a mapping"),
+    ("extra: {channel: x}", r"^robot\.bus\.extra: keys \['channel'\] are set by BusConfig"),
+    ("interface: udp_multicast\nchannel: 239.1.2.3", r"^robot\.bus\.channel: '239\.1\.2\.3' is not allowed"),
+    ("interface: udp_multicast\nhop_limit: 1", r"^robot\.bus\.hop_limit: got 1"),
+    ("- a\n- b", r"^robot\.bus: got \['a', 'b'\] \(list\), expected a mapping"),
+    ("bitrate: [", r"^robot\.bus: not valid YAML"),
+])
+def test_yaml_errors_name_key_path_value_and_expectation(text, match):
+    with pytest.raises(BusConfigError, match=match):
+        BusConfig.from_yaml(text, path="robot.bus")
+
+
+def test_extra_is_read_only():
+    cfg = BusConfig(interface="virtual", extra={"rx_queue_size": 8})
+    with pytest.raises(TypeError):
+        cfg.extra["rx_queue_size"] = 9  # type: ignore[index]
+
+
+# ----------------------------------------------------------------------------- echo filter
+
+def test_echo_filter_drops_each_sent_frame_once():
+    f = EchoFilter(depth=4)
+    f.sent(0x100, b"\x01" * 8)
+    f.sent(0x100, bytearray(b"\x02" * 8))
+    assert not f.is_echo(0x101, b"\x01" * 8)
+    assert f.is_echo(0x100, bytearray(b"\x02" * 8)) and f.is_echo(0x100, b"\x01" * 8)
+    assert not f.is_echo(0x100, b"\x01" * 8)  # only once
+    assert f.own_id(0x100) and not f.own_id(0x200) and f.echoes == 2
+    for k in range(10):
+        f.sent(0x100, bytes([k]) * 8)
+    assert not f.is_echo(0x100, bytes([0]) * 8) and f.is_echo(0x100, bytes([9]) * 8)  # depth bound
+
+
+# ----------------------------------------------------------------------------- round trips
+
+def test_make_bus_ignores_user_can_config(monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "socketcan")
+    monkeypatch.setenv("CAN_CHANNEL", "can_that_does_not_exist")
+    bus = make_bus(BusConfig(interface="virtual", channel=f"t-{uuid.uuid4()}"))
+    try:
+        assert bus.__class__.__name__ == "VirtualBus"
+    finally:
+        bus.shutdown()
+
+
+def test_virtual_round_trip_tick_and_estimate(codec):
+    cfg = BusConfig(interface="virtual", channel=f"rtctl-test-{uuid.uuid4()}")
+    ctrl, fw = make_node(cfg, codec), make_node(cfg, codec)
+    try:
+        assert ctrl.echo is None  # virtual does not echo
+        ctrl.send_frames(ctrl.tx.tick_frames(42, (10.0, -20.0, 30.0, -40.0), ControllerState.RUNNING))
+        fw.send_frames(fw.tx.estimate_frames(Estimate(9, 1.5, 3.0, 4.0, 0.1, 0.5, 0.0, 0.2)))
+        ta, ea = TorqueAssembler(codec), EstimateAssembler(codec)
+        torque_set = status = None
+        for _ in range(5):
+            name, values = fw.recv(TIMEOUT)
+            torque_set = ta.feed(name, values) or torque_set
+            status = values if name == "CtrlStatus" else status
+        assert torque_set.tick == 42 and torque_set.torque == pytest.approx((10, -20, 30, -40))
+        assert status == (ControllerState.RUNNING, 0, 42, 0)
+        est = None
+        for _ in range(4):
+            est = ea.feed(*ctrl.recv(TIMEOUT)) or est
+        assert est.seq == 9 and (est.x, est.y) == pytest.approx((3.0, 4.0))
+        assert fw.recv(0.05) is None and ctrl.recv(0.05) is None
+        assert sum(fw.validator.rejects.values()) == 0 and sum(ctrl.validator.rejects.values()) == 0
+    finally:
+        ctrl.shutdown()
+        fw.shutdown()
+
+
+def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})
+    try:
+        a, b = make_node(cfg, codec), make_node(cfg, codec)
+    except (can.CanInitializationError, OSError) as e:  # no IPv6 multicast on this host
+        pytest.skip(f"udp_multicast unavailable: {e}")
+    try:
+        assert a.echo is not None and b.echo is not None
+        frames = a.tx.tick_frames(7, (1.0, 2.0, 3.0, 4.0), ControllerState.RUNNING)
+        a.send_frames(frames)
+        got = [b.recv(TIMEOUT) for _ in range(5)]
+        assert [n for n, _ in got] == ["TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4", "CtrlStatus"]
+        assert [v[2] for _, v in got[:4]] == pytest.approx([1.0, 2.0, 3.0, 4.0])
+
+        b.send("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7))
+        name, values = a.recv(TIMEOUT)  # a's own five frames come back first and are dropped
+        assert name == "DriveStatus" and values[-1] == 7
+        assert a.echo.echoes == 5 and b.echo.echoes == 0  # b's echo is still queued
+        assert b.recv(0.2) is None and b.echo.echoes == 1
+        assert a.recv(0.2) is None
+        for node in (a, b):
+            assert sum(node.validator.rejects.values()) == 0  # echoes are not rejects
+            assert node.foreign_own_id == 0
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})
+    try:
+        a, b = make_node(cfg, codec), make_node(cfg, codec)
+    except (can.CanInitializationError, OSError) as e:
+        pytest.skip(f"udp_multicast unavailable: {e}")
+    try:
+        a.send("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0))
+        b.send("CtrlStatus", (ControllerState.FAULT, 3, 9, 0))  # misconfigured: same ID as a
+        assert a.recv(0.5) is None
+        assert a.echo.echoes == 1 and a.foreign_own_id == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_can_node_skips_and_counts_rejects(codec):
+    channel = f"rtctl-test-{uuid.uuid4()}"
+    raw = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    node = CanNode(can.Bus(interface="virtual", channel=channel, ignore_config=True), codec)
+    try:
+        fid, data = node.tx.frame("Sync", (5, 0.002))
+        for msg in [can.Message(arbitration_id=0x7FF, data=data, is_extended_id=False),
+                    can.Message(arbitration_id=fid, data=data[:7], is_extended_id=False),
+                    can.Message(arbitration_id=fid, data=bytes([data[0] ^ 1]) + data[1:], is_extended_id=False),
+                    can.Message(arbitration_id=fid, data=data, is_extended_id=True),
+                    can.Message(arbitration_id=fid, data=data, is_extended_id=False),
+                    can.Message(arbitration_id=fid, data=data, is_extended_id=False)]:
+            raw.send(msg)
+        assert node.recv(TIMEOUT) == ("Sync", (5, 0.002))
+        assert node.recv(0.05) is None
+        assert node.validator.rejects == {"unknown_id": 1, "wrong_length": 1, "bad_crc": 1,
+                                          "out_of_range": 0, "repeated_counter": 1,
+                                          "counter_jump": 0, "bad_frame_type": 1}
+    finally:
+        node.shutdown()
+        raw.shutdown()
