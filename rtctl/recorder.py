@@ -1,0 +1,442 @@
+"""Flight recorder: MCAP, JSON messages with JSON schemas, zstd chunks.
+
+Why it is built this way:
+
+* The real-time tick must never wait for the disk. ``put`` only appends a tuple to a bounded
+  ``collections.deque`` (an atomic, allocation-light operation under the GIL); a writer thread
+  encodes (``encode`` function, then JSON) and writes. A full queue drops the *new* record and
+  counts it; the count goes into the log as ``/rtctl/stats`` records.
+* Crash safety: every ``flush_interval_s`` the writer closes the current chunk and flushes the
+  file to the OS (``mcap.writer.Writer.flush``), so a SIGKILL loses at most that much. The
+  writer writes the header, metadata and attachments first, so they survive a crash too.
+  ``close`` writes the summary and indexes; ``tools.rtctl_log.reader`` recovers files without.
+* Timestamps are the caller's: ``log_time == publish_time`` is the ``log_time_ns`` given to
+  ``put`` (PlotJuggler and Foxglove read one or the other). The recorder reads a monotonic clock
+  only to pace its flushes.
+* JSON: ``orjson`` when installed (about 10x faster to encode than the stdlib, which keeps the
+  writer's share of the GIL small), else the stdlib C encoder. Non-finite floats become null
+  (JSON has no NaN); the rtctl schemas allow null for every float.
+* The writer shares the GIL with the tick: it works in batches of at most 64 records
+  (about 0.1-0.4 ms) and sleeps in between, builds no per-message indexes (pure Python, ~1 ms a
+  chunk) and compresses with the GIL released. A real-time process may also lower
+  ``sys.setswitchinterval`` to bound how long any thread can keep the tick waiting.
+
+Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
+
+    rec = Recorder("run.mcap", metadata={"rtctl": {"source": "run", "rate_hz": "1000"}},
+                   attachments=[("atrv2.dbc", "text/plain", dbc), terrain_attachment(mu=.5, f_r=.02)])
+    tick_ch = rec.register("/rtctl/tick", encode=encode_tick)     # schema from TOPIC_SCHEMAS
+    ev_ch = rec.register("/events")
+    ...
+    rec.put(tick_ch, now_ns, (t, k, "RUNNING", lateness, compute, ...))   # TICK_TUPLE order
+    rec.put(ev_ch, now_ns, log_message(now_ns, "ERROR", "estimate stale", "controller"))
+    rec.set_stats(overruns=n_overruns)
+    rec.close()
+"""
+from __future__ import annotations
+
+import atexit
+import collections
+import itertools
+import json
+import math
+import threading
+import time
+from typing import Any, Callable, Iterable
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from rtctl import schemas
+
+try:  # optional fast path, see module docstring
+    import orjson
+except ImportError:  # pragma: no cover - exercised by monkeypatching in the tests
+    orjson = None
+
+__all__ = [
+    "Recorder", "TOPIC_SCHEMAS", "dumps", "stamp", "pose_message", "transform_message",
+    "log_message", "path_scene_update", "robot_scene_update", "encode_tick", "encode_can",
+    "encode_reject", "encode_truth", "terrain_attachment", "LOG_LEVELS",
+]
+
+# The contract with the rest of the code: topic -> schema name.
+TOPIC_SCHEMAS = {
+    "/rtctl/tick": "rtctl.Tick",
+    "/rtctl/stats": "rtctl.Stats",
+    "/sim/truth": "rtctl.Truth",
+    "/can/rx": "rtctl.CanFrame",
+    "/can/tx": "rtctl.CanFrame",
+    "/can/rejected": "rtctl.CanReject",
+    "/events": "foxglove.Log",
+    "/robot/pose": "foxglove.PoseInFrame",
+    "/tf": "foxglove.FrameTransform",
+    "/reference": "foxglove.SceneUpdate",
+}
+
+LOG_LEVELS = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "WARN": 3, "ERROR": 4, "FATAL": 5}
+
+
+# ----------------------------------------------------------------------------- JSON encoding
+
+def _default(o: Any) -> Any:
+    """numpy scalars and arrays (and other sequences) to JSON-able values."""
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    if isinstance(o, (tuple, set, frozenset)):
+        return list(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def _finite(o: Any) -> Any:
+    """Copy of ``o`` with non-finite floats replaced by None (stdlib slow path only)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if hasattr(o, "tolist"):
+        return _finite(o.tolist())
+    return o
+
+
+_c_encoder = json.encoder.c_make_encoder(  # the stdlib's own C encoder, built once
+    None, _default, json.encoder.encode_basestring_ascii, None, ":", ",", False, False, False)
+
+
+def _dumps_stdlib(obj: Any) -> bytes:
+    try:
+        return "".join(_c_encoder(obj, 0)).encode()
+    except ValueError:  # NaN or infinity somewhere
+        return "".join(_c_encoder(_finite(obj), 0)).encode()
+
+
+if orjson is not None:
+    _ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY
+
+    def dumps(obj: Any) -> bytes:
+        """Compact JSON bytes; NaN/inf -> null."""
+        return orjson.dumps(obj, default=_default, option=_ORJSON_OPTS)
+else:  # pragma: no cover
+    dumps = _dumps_stdlib
+
+
+# ----------------------------------------------------------------------------- the recorder
+
+class Recorder:
+    """MCAP flight recorder; see the module docstring for the design.
+
+    ``metadata`` maps record names to ``{str: str}`` (non-str values are converted with
+    ``str``); ``attachments`` is a list of ``(name, media_type, bytes)``. ``t0_ns`` is the log
+    time that ``t`` in ``/rtctl/stats`` counts from (default: the first record's).
+    """
+
+    def __init__(self, path, *, profile: str = "rtctl", metadata: dict | None = None,
+                 attachments: Iterable[tuple[str, str, bytes]] = (), queue_size: int = 65536,
+                 flush_interval_s: float = 0.25, threaded: bool = True, t0_ns: int | None = None,
+                 stats_interval_s: float = 1.0, chunk_size: int = 4 << 20):
+        self.path = str(path)
+        self._file = open(self.path, "wb")
+        # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
+        # GIL that the tick needs; chunk indexes (time ranges) remain, readers scan chunks.
+        self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                         index_types=IndexType.ALL & ~IndexType.MESSAGE)
+        self._w.start(profile=profile, library="rtctl.recorder")
+        for name, data in (metadata or {}).items():
+            self._w.add_metadata(name, {str(k): v if isinstance(v, str) else str(v) for k, v in data.items()})
+        for name, media_type, data in attachments:
+            self._w.add_attachment(create_time=t0_ns or 0, log_time=t0_ns or 0, name=name,
+                                   media_type=media_type, data=bytes(data))
+        self._file.flush()
+        self._lock = threading.Lock()       # guards the mcap Writer (register vs writer thread)
+        self._schema_ids: dict[str, int] = {}
+        self._channels: list[tuple[int, Callable | None]] = []   # handle -> (mcap id, encode)
+        self._q: collections.deque = collections.deque()
+        self._qmax = int(queue_size)
+        self._drops = itertools.count()     # next() on it is atomic: safe with many producers
+        self._ndropped = 0
+        self.write_errors = 0
+        self.last_error: str | None = None
+        self.queue_peak = 0
+        self._extra_stats: dict = {}
+        self._t0 = t0_ns
+        self._t_last = 0
+        self._stats_every = int(stats_interval_s * 1e9)
+        self._next_stats: int | None = None
+        self._flush_every = float(flush_interval_s)
+        self._next_flush = time.monotonic() + self._flush_every
+        self._closed = False
+        self._stats_ch = self.register("/rtctl/stats")
+        self._threaded = threaded
+        atexit.register(self.close)   # a forgotten close still leaves a complete file
+        if threaded:
+            self._stop = False
+            self._thread = threading.Thread(target=self._run, name="rtctl-recorder", daemon=True)
+            self._thread.start()
+        else:
+            self.put = self._put_sync  # type: ignore[method-assign]
+
+    # -- start-up
+    def register(self, topic: str, schema_name: str | None = None, schema: dict | None = None,
+                 encode: Callable[[Any], Any] | None = None) -> int:
+        """Register a channel; returns the small int handle that ``put`` takes.
+
+        ``schema_name`` defaults to the contract's (``TOPIC_SCHEMAS``) and ``schema`` to the
+        bundled file of that name. ``encode`` (run in the writer thread) turns what the caller
+        puts into a JSON-able dict; default: the object is already one.
+        """
+        schema_name = schema_name or TOPIC_SCHEMAS[topic]
+        data = json.dumps(schema, separators=(",", ":")).encode() if schema is not None \
+            else schemas.schema_bytes(schema_name)
+        with self._lock:
+            sid = self._schema_ids.get(schema_name)
+            if sid is None:
+                sid = self._schema_ids[schema_name] = self._w.register_schema(
+                    name=schema_name, encoding="jsonschema", data=data)
+            cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._channels.append((cid, encode))
+            return len(self._channels) - 1
+
+    def set_stats(self, **fields) -> None:
+        """Extra fields for the next ``/rtctl/stats`` records (e.g. ``overruns=3``,
+        ``rejected={"bad_crc": 2}``); cumulative values, replaced on each call."""
+        self._extra_stats = {**self._extra_stats, **fields}
+
+    # -- the hot path
+    def put(self, ch: int, log_time_ns: int, obj: Any) -> bool:
+        """Queue one record. O(1), never blocks, never raises; False (and a counted drop)
+        when the queue is full or the recorder is closed."""
+        q = self._q
+        if len(q) >= self._qmax:
+            next(self._drops)
+            return False
+        q.append((ch, log_time_ns, obj))
+        return True
+
+    def _put_sync(self, ch: int, log_time_ns: int, obj: Any) -> bool:
+        """``threaded=False``: encode and write now (in-process simulator, no deadline)."""
+        if self._closed:
+            next(self._drops)
+            return False
+        with self._lock:
+            ok = self._write(ch, log_time_ns, obj)
+            if time.monotonic() >= self._next_flush:
+                self._flush()
+        return ok
+
+    @property
+    def dropped(self) -> int:
+        """Records dropped so far (queue full, or put after close)."""
+        return int(repr(self._drops)[6:-1])  # "count(N)": reading without incrementing
+
+    # -- writer side
+    def _write(self, ch: int, t: int, obj: Any) -> bool:
+        try:
+            cid, encode = self._channels[ch]
+            data = dumps(encode(obj) if encode is not None else obj)
+            self._w.add_message(channel_id=cid, log_time=t, data=data, publish_time=t)
+        except Exception as e:  # a bad record must not kill the recorder
+            self.write_errors += 1
+            self.last_error = f"{type(e).__name__}: {e}"
+            return False
+        if t > self._t_last:
+            self._t_last = t
+        if self._t0 is None:
+            self._t0 = t
+        if self._next_stats is None:
+            self._next_stats = t + self._stats_every
+        elif t >= self._next_stats:
+            self._next_stats = t + self._stats_every
+            self._write_stats()
+        return True
+
+    def _write_stats(self) -> None:
+        t = self._t_last
+        rec = {"t": (t - (self._t0 or 0)) / 1e9, "dropped_records": self.dropped,
+               "write_errors": self.write_errors, "queue_peak": self.queue_peak, **self._extra_stats}
+        self._w.add_message(channel_id=self._channels[self._stats_ch][0], log_time=t,
+                            data=dumps(rec), publish_time=t)
+
+    def _flush(self) -> None:
+        self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
+        self._next_flush = time.monotonic() + self._flush_every
+
+    def _run(self) -> None:
+        """Writer thread: drain in small batches so that the GIL is never held long, sleep
+        briefly when idle, flush on time. Survives I/O errors (counted, records lost)."""
+        q, popleft, write = self._q, self._q.popleft, self._write
+        batch = 64
+        while True:
+            n = len(q)
+            if n > self.queue_peak:
+                self.queue_peak = n
+            try:
+                if n:
+                    with self._lock:
+                        for _ in range(min(n, batch)):
+                            write(*popleft())
+                elif self._stop:
+                    break
+                if time.monotonic() >= self._next_flush:
+                    with self._lock:
+                        self._flush()
+            except Exception as e:  # e.g. disk full: keep draining (and losing) rather than block
+                self.write_errors += 1
+                self.last_error = f"{type(e).__name__}: {e}"
+                self._next_flush = time.monotonic() + self._flush_every
+            time.sleep(0.0002 if n > batch else 0.002)
+
+    def close(self) -> None:
+        """Drain the queue, write the final ``/rtctl/stats`` record, summary and index."""
+        if self._closed:
+            return
+        atexit.unregister(self.close)
+        if self._threaded:
+            self._stop = True
+            self._thread.join()
+        self._closed = True
+        self._qmax = 0  # later puts are refused and counted
+        with self._lock:
+            while self._q:  # anything put while the thread was stopping
+                self._write(*self._q.popleft())
+            self._write_stats()
+            self._w.finish()
+        self._file.close()
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# ----------------------------------------------------------------------------- message helpers
+
+def stamp(t_ns: int) -> dict:
+    """Foxglove time: ``{"sec", "nsec"}`` (both non-negative)."""
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _quat_z(theta: float) -> dict:
+    return {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2.0), "w": math.cos(theta / 2.0)}
+
+
+def pose_message(t_ns: int, X: float, Y: float, theta: float, frame_id: str = "world") -> dict:
+    """foxglove.PoseInFrame of the robot (centre of mass G) in ``frame_id``."""
+    return {"timestamp": stamp(t_ns), "frame_id": frame_id,
+            "pose": {"position": {"x": X, "y": Y, "z": 0.0}, "orientation": _quat_z(theta)}}
+
+
+def transform_message(t_ns: int, X: float, Y: float, theta: float, parent: str = "world",
+                      child: str = "base_link") -> dict:
+    """foxglove.FrameTransform parent -> child (world -> base_link at G)."""
+    return {"timestamp": stamp(t_ns), "parent_frame_id": parent, "child_frame_id": child,
+            "translation": {"x": X, "y": Y, "z": 0.0}, "rotation": _quat_z(theta)}
+
+
+def log_message(t_ns: int, level: int | str, text: str, name: str = "rtctl", file: str = "",
+                line: int = 0) -> dict:
+    """foxglove.Log; ``level`` as a number (1 DEBUG .. 5 FATAL) or a name ("WARNING")."""
+    if isinstance(level, str):
+        level = LOG_LEVELS[level.upper()]
+    return {"timestamp": stamp(t_ns), "level": int(level), "message": str(text), "name": name,
+            "file": file, "line": int(line)}
+
+
+_IDENT = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _entity(t_ns: int, frame_id: str, eid: str, frame_locked: bool = False, **prims) -> dict:
+    ent = {"timestamp": stamp(t_ns), "frame_id": frame_id, "id": eid, "lifetime": {"sec": 0, "nsec": 0},
+           "frame_locked": frame_locked, "metadata": []}
+    for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        ent[k] = prims.get(k, [])
+    return ent
+
+
+def path_scene_update(t_ns: int, points: Iterable, frame_id: str = "world", thickness: float = 0.03,
+                      color=(0.1, 0.4, 1.0, 1.0), robot: tuple[float, float, float] | None = None) -> dict:
+    """foxglove.SceneUpdate with the reference path as a line strip in ``frame_id``; with
+    ``robot=(a, b, t)`` also the robot box (see ``robot_scene_update``)."""
+    pts = [{"x": float(p[0]), "y": float(p[1]), "z": 0.0} for p in points]
+    line = {"type": 0, "pose": _IDENT, "thickness": thickness, "scale_invariant": False, "points": pts,
+            "color": dict(zip("rgba", map(float, color))), "colors": [], "indices": []}
+    upd = {"deletions": [], "entities": [_entity(t_ns, frame_id, "reference", lines=[line])]}
+    if robot is not None:
+        upd["entities"] += robot_scene_update(t_ns, *robot)["entities"]
+    return upd
+
+
+def robot_scene_update(t_ns: int, a: float, b: float, t: float, frame_id: str = "base_link",
+                       height: float = 0.4) -> dict:
+    """foxglove.SceneUpdate with the robot as a box, a+b long and 2t wide, locked to
+    ``frame_id`` (G is a from the front and b from the rear, so the box centre is at (a-b)/2)."""
+    cube = {"pose": {"position": {"x": (a - b) / 2.0, "y": 0.0, "z": height / 2.0},
+                     "orientation": _IDENT["orientation"]},
+            "size": {"x": a + b, "y": 2.0 * t, "z": height}, "color": {"r": 0.9, "g": 0.5, "b": 0.1, "a": 0.7}}
+    return {"deletions": [], "entities": [_entity(t_ns, frame_id, "robot", frame_locked=True, cubes=[cube])]}
+
+
+# ----------------------------------------------------------------------------- encode functions
+# They run in the writer thread: the tick hands over a flat tuple (cheap to build) and these
+# turn it into the schema's dict.
+
+TICK_TUPLE = ("t", "tick", "state", "wake_lateness_s", "compute_s",
+              "ref.x", "ref.y", "ref.vx", "ref.vy", "ref.ax", "ref.ay", "ref.jx", "ref.jy",
+              "estimate.X", "estimate.Y", "estimate.theta", "estimate.vx", "estimate.vy", "estimate.w",
+              "estimate.age_s", "error.ex", "error.ey", "error.evx", "error.evy", "error.eax", "error.eay",
+              "ctrl.xi", "ctrl.u1", "ctrl.u2", "ctrl.v1", "ctrl.v2", "ctrl.r1", "ctrl.r2", "ctrl.stabilizer",
+              "tau_left_raw", "tau_right_raw", "motor_torque", "saturated", "anti_windup", "singular")
+"""Field order of the tuple ``encode_tick`` takes (error.pos_norm is computed from ex, ey)."""
+
+
+def encode_tick(s: tuple) -> dict:
+    """rtctl.Tick from a ``TICK_TUPLE``-ordered tuple."""
+    ex, ey = s[20], s[21]
+    pos = math.hypot(ex, ey) if ex is not None and ey is not None else None
+    return {"t": s[0], "tick": s[1], "state": s[2], "wake_lateness_s": s[3], "compute_s": s[4],
+            "ref": {"x": s[5], "y": s[6], "vx": s[7], "vy": s[8], "ax": s[9], "ay": s[10], "jx": s[11], "jy": s[12]},
+            "estimate": {"X": s[13], "Y": s[14], "theta": s[15], "vx": s[16], "vy": s[17], "w": s[18], "age_s": s[19]},
+            "error": {"ex": ex, "ey": ey, "evx": s[22], "evy": s[23], "eax": s[24], "eay": s[25],
+                      "pos_norm": pos},
+            "ctrl": {"xi": s[26], "u1": s[27], "u2": s[28], "v1": s[29], "v2": s[30], "r1": s[31], "r2": s[32],
+                     "stabilizer": list(s[33] or ())},
+            "tau_left_raw": s[34], "tau_right_raw": s[35], "motor_torque": list(s[36] or (None,) * 4),
+            "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39])}
+
+
+def encode_can(s: tuple) -> dict:
+    """rtctl.CanFrame from ``(t, id, extended, data_bytes)``."""
+    data = bytes(s[3])
+    return {"t": s[0], "id": s[1], "extended": bool(s[2]), "dlc": len(data), "data": data.hex().upper()}
+
+
+def encode_reject(s: tuple) -> dict:
+    """rtctl.CanReject from ``(t, id, extended, data_bytes, reason)``."""
+    d = encode_can(s)
+    d["reason"] = s[4]
+    return d
+
+
+TRUTH_TUPLE = ("t", "X", "Y", "theta", "vx", "vy", "w", "zx", "zy", "mu", "f_r", "applied_torque", "on_terrain")
+
+
+def encode_truth(s: tuple) -> dict:
+    """rtctl.Truth from a ``TRUTH_TUPLE``-ordered tuple."""
+    d = dict(zip(TRUTH_TUPLE, s))
+    d["applied_torque"] = list(d["applied_torque"])
+    d["on_terrain"] = bool(d["on_terrain"])
+    return d
+
+
+def terrain_attachment(*, mu, f_r, x=None, y=None) -> tuple[str, str, bytes]:
+    """The ``terrain.json`` attachment: a grid (``mu[i][j]`` at ``y[i], x[j]``) when x and y
+    are given, else constant soil."""
+    if x is None:
+        doc = {"kind": "constant", "mu": float(mu), "f_r": float(f_r)}
+    else:
+        doc = {"kind": "grid", "x": list(map(float, x)), "y": list(map(float, y)),
+               "mu": _default(mu) if hasattr(mu, "tolist") else mu,
+               "f_r": _default(f_r) if hasattr(f_r, "tolist") else f_r}
+    return ("terrain.json", "application/json", json.dumps(doc).encode())

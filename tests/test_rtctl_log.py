@@ -1,0 +1,325 @@
+"""`rtctl-log`: a synthetic run with known numbers through the Recorder, then every subcommand."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import struct
+import subprocess
+import sys
+
+import can
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+import rtctl.recorder as R
+from rtctl.recorder import Recorder
+from tools.rtctl_log import main as cli
+from tools.rtctl_log.export import export_candump, export_csv, flatten
+from tools.rtctl_log.plot import DPI, FIGSIZE, plot
+from tools.rtctl_log.summary import summarize
+
+PY = sys.executable
+N = 20000                     # ticks at 1 kHz
+SETTLE = 5.0                  # metadata settle_s
+SAT = range(2000, 2500)       # saturated ticks
+RX_PER_TICK, TX_PER_TICK = 2, 3
+REJECTS = {"bad_crc": 4, "unknown_id": 2}
+EVENTS = [("INFO", "start"), ("INFO", "estimate ok"), ("WARNING", "soil change"), ("WARNING", "slip"),
+          ("ERROR", "estimate stale"), ("INFO", "stop")]
+
+
+def state(k):
+    return "INIT" if k < 50 else "WAIT_ESTIMATE" if k < 100 else "RUNNING" if k < 19900 else \
+        "FAULT" if k < 19950 else "STOPPED"
+
+
+def known(k):
+    """The run's ground truth, as formulas of the tick number."""
+    t = k / 1000
+    ex = 0.2 * math.exp(-3 * t) + 0.01 * math.sin(2 * math.pi * t)
+    ey = 0.005 * math.cos(2 * math.pi * t)
+    motor = (100 * math.sin(t), -80 * math.cos(t), 60.0 + k % 3, -125.0 if k in SAT else 10.0)
+    return t, ex, ey, motor, (0.5 * t, math.sin(0.3 * t))
+
+
+def tick(k):
+    t, ex, ey, motor, (rx, ry) = known(k)
+    has = k >= 50
+    n = None if not has else 0.0
+    wake = None if k < 50 else (k % 1000) * 1e-6
+    vals = (t, k, state(k), wake, 1e-4 + (k % 7) * 1e-6,
+            *(rx, ry, 0.5, 0.3, 0, 0, 0, 0), *((rx - ex, ry - ey, 0.0, 0.5, 0, 0.1, 0.001) if has else (None,) * 7),
+            ex if has else float("nan"), ey if has else float("nan"), 0.1 * ex, 0.1 * ey, 0.01 * ex, 0.01 * ey,
+            n, n, n, n, n, n, n, (0.0,) * 3, 2 * motor[0], 2 * motor[1], motor, k in SAT, k in SAT, False)
+    return vals
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    path, truth = d / "run.mcap", d / "truth.mcap"
+    grid = R.terrain_attachment(x=[-1, 5, 11], y=[-2, 0, 2], mu=[[0.3, 0.5, 0.9]] * 3, f_r=[[0.02] * 3] * 3)
+    rec = Recorder(path, metadata={"rtctl": {"source": "sim", "scenario": "synthetic", "settle_s": str(SETTLE),
+                                             "robot_a": "0.37", "robot_b": "0.55", "robot_t": "0.315"}},
+                   attachments=[("atrv2.dbc", "text/plain", b"VERSION \"\""), grid], threaded=True)
+    ch = {t: rec.register(t) for t in ("/events", "/can/rejected", "/robot/pose", "/tf", "/reference")}
+    ct = rec.register("/rtctl/tick", encode=R.encode_tick)
+    crx, ctx = rec.register("/can/rx", encode=R.encode_can), rec.register("/can/tx", encode=R.encode_can)
+    frames = []
+    rec.put(ch["/reference"], 0, R.path_scene_update(0, [(0.5 * t, math.sin(0.3 * t)) for t in range(21)],
+                                                      robot=(0.37, 0.55, 0.315)))
+    ev = iter(EVENTS)
+    rej = [r for r, n in REJECTS.items() for _ in range(n)]
+    for k in range(N):
+        tn = k * 1_000_000
+        rec.put(ct, tn, tick(k))
+        for j in range(RX_PER_TICK + TX_PER_TICK):
+            cid, ext = (0x100 + j, False) if j % 2 else (0x18FF0000 + j, True)
+            data = bytes([(k + j + i) & 0xFF for i in range(j % 9 if j else 8)])
+            rec.put(crx if j < RX_PER_TICK else ctx, tn, (k / 1000, cid, ext, data))
+            frames.append((tn, cid, ext, data))
+        if k % 3000 == 1000 and k < 17000:
+            lvl, msg = next(ev)
+            rec.put(ch["/events"], tn, R.log_message(tn, lvl, msg, name="ctl"))
+        if k % 1000 == 7 and rej:
+            rec.put(ch["/can/rejected"], tn, R.encode_reject((k / 1000, 0x7FF, False, b"\x00", rej.pop())))
+        if k % 20 == 0 and k >= 50:
+            X, Y = tick(k)[13:15]
+            rec.put(ch["/robot/pose"], tn, R.pose_message(tn, X, Y, 0.1))
+            rec.put(ch["/tf"], tn, R.transform_message(tn, X, Y, 0.1))
+        if k % 4000 == 0:
+            rec.set_stats(overruns=3, rejected=REJECTS)
+        if k % 2000 == 0:
+            while len(rec._q) > 20000:   # a synthetic producer outruns 1 kHz: keep the queue from filling
+                import time
+                time.sleep(0.005)
+    rec.close()
+    assert rec.dropped == 0
+    with Recorder(truth, metadata={"rtctl": {"source": "sim"}}, threaded=False) as tr:
+        c = tr.register("/sim/truth", encode=R.encode_truth)
+        for h in range(2 * N):                      # 2 kHz plant, D 2 cm behind the reference in x
+            t = h / 2000
+            tr.put(c, h * 500_000, (t, 0, 0, 0, 0, 0, 0, 0.5 * t - 0.02, math.sin(0.3 * t), 0.5, 0.02, (0,) * 4, True))
+    return {"path": str(path), "truth": str(truth), "frames": frames, "dir": d}
+
+
+# ----------------------------------------------------------------------------- summary
+
+def expected_tracking(pos, t, settle, thr=0.05):
+    after = [e for e, ti in zip(pos, t) if ti >= settle]
+    last_above = max(i for i, e in enumerate(pos) if e >= thr)
+    return {"rms": math.sqrt(sum(e * e for e in after) / len(after)), "max": max(after),
+            "settling": t[last_above + 1], "final": pos[-1]}
+
+
+def test_summary_reports_the_known_numbers(run):
+    out = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", run["path"], "--json"],
+                         capture_output=True, text=True, check=True)
+    s = json.loads(out.stdout)
+    ks = range(50, N)
+    t = [known(k)[0] for k in ks]
+    pos = [math.hypot(known(k)[1], known(k)[2]) for k in ks]
+    exp = expected_tracking(pos, t, SETTLE)
+    tr = s["tracking"]
+    assert tr["settle_s"] == SETTLE and tr["n"] == N - 50
+    assert tr["rms_m"] == pytest.approx(exp["rms"], rel=1e-12)
+    assert tr["max_m"] == pytest.approx(exp["max"], rel=1e-12)
+    assert tr["settling_time_s"] == pytest.approx(exp["settling"], abs=1e-12)
+    assert tr["final_m"] == pytest.approx(exp["final"], rel=1e-12)
+    # and against the analytic values: sqrt(0.01^2/2 + 0.005^2/2) once exp(-t) has died out
+    assert tr["rms_m"] == pytest.approx(math.sqrt(0.01 ** 2 / 2 + 0.005 ** 2 / 2), rel=1e-3)
+    tq = s["torque"]
+    motors = np.array([known(k)[3] for k in range(N)])
+    assert tq["peak_abs_nm"] == pytest.approx(list(np.abs(motors).max(axis=0)), rel=1e-12)
+    assert tq["peak_abs_nm"][3] == 125.0
+    assert tq["saturated_fraction"] == pytest.approx(len(SAT) / N)
+    wake = np.array([(k % 1000) * 1e-6 for k in ks])
+    w = s["timing"]["wake_lateness_s"]
+    assert w["n"] == N - 50 and w["max"] == pytest.approx(999e-6)
+    assert [w["p50"], w["p99"], w["p99_9"]] == pytest.approx(list(np.percentile(wake, [50, 99, 99.9])))
+    assert s["timing"]["compute_s"]["max"] == pytest.approx(1e-4 + 6e-6)
+    assert s["timing"]["overruns"] == 3
+    ev = s["events"]
+    assert ev["by_level"] == {"INFO": 3, "WARNING": 2, "ERROR": 1}
+    assert [(f["level"], f["message"]) for f in ev["faults"]] == [("ERROR", "estimate stale")]
+    assert ev["faults"][0]["t"] == pytest.approx(13.0)
+    assert [(c["from"], c["to"], c["t"]) for c in ev["state_changes"]] == [
+        (None, "INIT", 0.0), ("INIT", "WAIT_ESTIMATE", 0.05), ("WAIT_ESTIMATE", "RUNNING", 0.1),
+        ("RUNNING", "FAULT", 19.9), ("FAULT", "STOPPED", 19.95)]
+    assert ev["ticks_by_state"]["FAULT"] == 50
+    c = s["can"]
+    assert (c["rx"], c["tx"]) == (RX_PER_TICK * N, TX_PER_TICK * N)
+    assert c["rejected"] == REJECTS and c["rejected_stats"] == REJECTS
+    assert c["bus_load_pct"] == pytest.approx(100 * 5 * N * 135 / ((N - 1) / 1000) / 1e6)
+    assert s["log"]["dropped_records"] == 0 and not s["truncated"] and s["missing_ticks"] == 0
+    assert s["ticks"] == N and s["rate_hz"] == pytest.approx(1000)
+    assert s["tracking_truth"] is None
+
+
+def test_summary_against_truth_and_settle_override(run):
+    s = summarize(run["path"], truth=run["truth"], settle=1.0, threshold=0.1)
+    tt = s["tracking_truth"]
+    assert tt["rms_m"] == pytest.approx(0.02, abs=1e-9) and tt["max_m"] == pytest.approx(0.02, abs=1e-9)
+    assert tt["final_m"] == pytest.approx(0.02, abs=1e-9) and tt["settling_time_s"] == 0.0
+    assert s["tracking"]["settle_s"] == 1.0 and s["tracking"]["threshold_m"] == 0.1
+    text = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", run["path"], "--truth", run["truth"]],
+                          capture_output=True, text=True, check=True).stdout
+    assert "tracking (truth)" in text and "ERROR" in text and "RUNNING -> FAULT" in text
+
+
+def test_info_and_compare(run, capsys):
+    assert cli.main(["info", run["path"], "--json"]) == 0
+    i = json.loads(capsys.readouterr().out)
+    counts = {t["topic"]: (t["schema"], t["count"]) for t in i["topics"]}
+    assert counts["/rtctl/tick"] == ("rtctl.Tick", N)
+    assert counts["/can/tx"] == ("rtctl.CanFrame", TX_PER_TICK * N)
+    assert counts["/events"] == ("foxglove.Log", len(EVENTS))
+    assert not i["truncated"] and i["duration_s"] == pytest.approx((N - 1) / 1000)
+    assert i["metadata"]["rtctl"]["scenario"] == "synthetic"
+    assert [a["name"] for a in i["attachments"]] == ["atrv2.dbc", "terrain.json"]
+    assert cli.main(["compare", run["path"], run["path"]]) == 0
+    table = capsys.readouterr().out
+    assert "pos RMS [mm]" in table and table.count("run.mcap") == 2
+    assert cli.main(["compare", run["path"], run["path"], "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 2
+
+
+# ----------------------------------------------------------------------------- export
+
+def test_csv_export(run):
+    out = run["dir"] / "csv"
+    written = export_csv(run["path"], str(out))
+    assert {p.split("/")[-1] for p in written} >= {"rtctl_tick.csv", "can_rx.csv", "events.csv", "reference.csv"}
+    import csv
+    with open(out / "rtctl_tick.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == N
+    assert {"log_time_ns", "error.pos_norm", "motor_torque[3]", "ctrl.stabilizer[2]", "ref.jy"} <= set(rows[0])
+    r = rows[1234]
+    assert int(r["log_time_ns"]) == 1234 * 1_000_000
+    assert float(r["motor_torque[1]"]) == known(1234)[3][1]
+    assert r["saturated"] == "false" and rows[2100]["saturated"] == "true"
+    assert rows[0]["error.pos_norm"] == ""                       # null -> empty cell
+    assert flatten({"a": {"b": [1, {"c": 2}]}}) == {"a.b[0]": 1, "a.b[1].c": 2}
+
+
+def test_csv_export_pads_when_fields_appear(tmp_path):
+    p = tmp_path / "grow.mcap"
+    with Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=False) as rec:
+        c = rec.register("/rtctl/stats", schema_name="rtctl.Stats")
+        rec.put(c, 1, {"t": 0.0, "dropped_records": 0})
+        rec.put(c, 2, {"t": 0.1, "dropped_records": 0, "overruns": 2})
+    export_csv(str(p), str(tmp_path / "o"))
+    lines = (tmp_path / "o" / "rtctl_stats.csv").read_text().splitlines()
+    assert lines[0].startswith("log_time_ns,t,dropped_records") and "overruns" in lines[0]
+    assert len({len(x.split(",")) for x in lines}) == 1
+
+
+def test_candump_export_reads_back(run):
+    out = run["dir"] / "can.log"
+    n = export_candump(run["path"], str(out), iface="vcan1")
+    frames = sorted(run["frames"], key=lambda f: f[0])
+    assert n == len(frames)
+    first = out.read_text().splitlines()[0]
+    assert first == "(0.000000) vcan1 18FF0000#0001020304050607"
+    got = list(can.io.CanutilsLogReader(str(out)))
+    assert len(got) == len(frames)
+    for m, (tn, cid, ext, data) in zip(got, frames):
+        assert (m.arbitration_id, m.is_extended_id, bytes(m.data), m.channel) == (cid, ext, data, "vcan1")
+        assert m.timestamp == pytest.approx(tn / 1e9, abs=1e-6)
+
+
+@pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils log2asc not installed (apt-get install can-utils)")
+def test_candump_export_converts_with_log2asc(run):
+    log = run["dir"] / "can2.log"
+    asc = run["dir"] / "can2.asc"
+    export_candump(run["path"], str(log))
+    subprocess.run(["log2asc", "-I", str(log), "-O", str(asc), "can0"], check=True)
+    got = list(can.io.ASCReader(str(asc)))
+    frames = sorted(run["frames"], key=lambda f: f[0])
+    assert len(got) == len(frames)
+    assert [(m.arbitration_id, m.is_extended_id, bytes(m.data)) for m in got] == [(c, e, d) for _, c, e, d in frames]
+
+
+# ----------------------------------------------------------------------------- plots
+
+def png_size(path):
+    head = open(path, "rb").read(24)
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_plots(run, tmp_path):
+    written = plot(run["path"], str(tmp_path))
+    names = {p.split("/")[-1]: fig for p, fig in written}
+    # fig6: 2 axes; fig7: 3; fig8: map + colour bar (grid terrain); timing: wake + compute
+    assert {k: len(f.axes) for k, f in names.items()} == {
+        "fig6_errors.png": 2, "fig7_acceleration_torque.png": 3, "fig8_path.png": 2, "timing.png": 2}
+    for p, _ in written:
+        assert png_size(p) == (int(FIGSIZE[0] * DPI), int(FIGSIZE[1] * DPI))
+    ax = names["fig8_path.png"].axes[0]
+    outlines = [l for l in ax.lines if len(l.get_xdata()) == 5]
+    assert len(outlines) >= 8, "stroboscopic robot outlines"
+
+
+def test_plot_without_timing_or_terrain(tmp_path, capsys):
+    p = tmp_path / "sim.mcap"
+    with Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=False) as rec:
+        c = rec.register("/rtctl/tick", encode=R.encode_tick)
+        for k in range(100, 3000):
+            v = list(tick(k))
+            v[3] = v[4] = None
+            rec.put(c, k * 1_000_000, tuple(v))
+    assert cli.main(["plot", str(p), "-o", str(tmp_path / "o")]) == 0
+    printed = capsys.readouterr().out.split()
+    assert [x.split("/")[-1] for x in printed] == ["fig6_errors.png", "fig7_acceleration_torque.png", "fig8_path.png"]
+
+
+# ----------------------------------------------------------------------------- bad input
+
+def _foreign(path):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="x")
+        sid = w.register_schema("std_msgs/String", "ros2msg", b"string data")
+        cid = w.register_channel("/chatter", "cdr", sid)
+        w.add_message(cid, 1, b"\x00\x01\x00\x00hello", 1)
+        w.finish()
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory, run):
+    d = tmp_path_factory.mktemp("bad")
+    files = {"garbage": d / "garbage.mcap", "empty": d / "empty.mcap", "text": d / "notes.txt",
+             "magic_only": d / "magic.mcap", "foreign": d / "foreign.mcap", "header_cut": d / "cut.mcap",
+             "missing": d / "does_not_exist.mcap", "magic_garbage": d / "mg.mcap"}
+    files["garbage"].write_bytes(np.random.default_rng(1).bytes(5000))
+    files["empty"].write_bytes(b"")
+    files["text"].write_text("not a log\n")
+    files["magic_only"].write_bytes(b"\x89MCAP0\r\n")
+    files["magic_garbage"].write_bytes(b"\x89MCAP0\r\n" + b"\x01" + struct.pack("<Q", 10 ** 12) + b"zz")
+    _foreign(files["foreign"])
+    files["header_cut"].write_bytes(open(run["path"], "rb").read()[:30])
+    return files
+
+
+@pytest.mark.parametrize("kind", ["garbage", "empty", "text", "magic_only", "foreign", "header_cut", "missing",
+                                  "magic_garbage"])
+@pytest.mark.parametrize("cmd", [["info"], ["summary", "--json"], ["plot", "-o", "{tmp}"], ["export", "--csv", "{tmp}"],
+                                 ["export", "--candump", "{tmp}/x.log"], ["compare"]])
+def test_bad_input_exits_2_with_one_line(bad_files, kind, cmd, tmp_path, capsys):
+    argv = [cmd[0], str(bad_files[kind]), *(a.format(tmp=tmp_path) for a in cmd[1:])]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rtctl-log: error: ") and "\n" not in err and "Traceback" not in err
+
+
+def test_bad_input_through_the_console_script(bad_files):
+    for kind, needle in (("garbage", "not an MCAP file"), ("empty", "empty file"), ("foreign", "foreign MCAP"),
+                         ("header_cut", "truncated beyond repair")):
+        p = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", str(bad_files[kind])],
+                           capture_output=True, text=True)
+        assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert len(p.stderr.strip().splitlines()) == 1

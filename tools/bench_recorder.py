@@ -1,0 +1,179 @@
+"""Benchmark of the flight recorder and of `rtctl-log summary`.
+
+Prints: (1) what ``put`` adds to a 1 kHz tick (one tick tuple + 6 CAN frames per tick, writer
+thread running), and the wake lateness of that sleep-paced loop with and without the recorder
+(the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
+(3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log.
+
+    python tools/bench_recorder.py [--minutes 10] [--keep DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import random
+import subprocess
+import sys
+import tempfile
+import time
+
+from rtctl.recorder import Recorder, encode_can, encode_tick, log_message
+
+CAN_PER_TICK = 6
+RATE = 1000
+
+
+def synth_tick(k: int, rnd=random.random) -> tuple:
+    """A realistic ``TICK_TUPLE`` for tick k: circle reference, small errors, noisy numbers
+    (full-precision floats, like the controller's, so that the on-disk size is honest)."""
+    t = k / RATE
+    w = 0.2
+    x, y = 5 * math.cos(w * t), 5 * math.sin(w * t)
+    e = 0.01 * math.sin(3 * t) + 1e-4 * rnd()
+    return (t, k, "RUNNING", 5e-5 + 2e-5 * rnd(), 2e-4 + 5e-5 * rnd(),
+            x, y, -w * y, w * x, -w * w * x, -w * w * y, w ** 3 * y, -w ** 3 * x,
+            x - e, y + e, w * t + 1.5, 1.0 + 0.01 * rnd(), 0.02 * rnd(), w, 0.001,
+            e, -e, 0.1 * e, -0.1 * e, 0.01 * rnd(), 0.01 * rnd(),
+            1.0 + rnd(), rnd(), rnd(), rnd(), rnd(), rnd(), rnd(), tuple(rnd() for _ in range(10)),
+            80 + rnd(), 90 + rnd(), (40 + rnd(), 45 + rnd(), 45 + rnd(), 40 + rnd()), False, False, False)
+
+
+CAN_DATA = [bytes(random.getrandbits(8) for _ in range(8)) for _ in range(64)]
+
+
+def register_all(rec: Recorder):
+    return rec.register("/rtctl/tick", encode=encode_tick), rec.register("/can/rx", encode=encode_can), \
+        rec.register("/can/tx", encode=encode_can)
+
+
+def _pct(v, q):
+    v = sorted(v)
+    return v[min(len(v) - 1, int(q / 100 * len(v)))]
+
+
+def paced_loop(rec: Recorder | None, seconds: float):
+    """Sleep-paced 1 kHz loop (absolute deadlines); returns (put times per tick, lateness)."""
+    ticks = int(seconds * RATE)
+    snaps = [synth_tick(k) for k in range(1000)]   # built up front: we time put, not the model
+    ch = register_all(rec) if rec else None
+    put_ns, late = [], []
+    t0 = time.monotonic_ns()
+    for k in range(ticks):
+        deadline = t0 + k * 1_000_000
+        now = time.monotonic_ns()
+        if deadline > now:
+            time.sleep((deadline - now) / 1e9)
+        woke = time.monotonic_ns()
+        late.append((woke - deadline) / 1e3)
+        if rec:
+            s = snaps[k % 1000]
+            a = time.perf_counter_ns()
+            rec.put(ch[0], deadline, s)
+            for j in range(CAN_PER_TICK):
+                rec.put(ch[1 + (j & 1)], deadline, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+            put_ns.append((time.perf_counter_ns() - a) / 1e3)
+    return put_ns, late
+
+
+def writer_rate(path: str, ticks: int) -> tuple[float, int]:
+    """Records/s of the writer path (encode + JSON + MCAP + zstd + flushes) run synchronously."""
+    rec = Recorder(path, metadata={"rtctl": {"source": "bench"}}, threaded=False)
+    ch = register_all(rec)
+    snaps = [synth_tick(k) for k in range(ticks)]
+    a = time.perf_counter()
+    for k, s in enumerate(snaps):
+        t = k * 1_000_000
+        rec.put(ch[0], t, s)
+        for j in range(CAN_PER_TICK):
+            rec.put(ch[1 + (j & 1)], t, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+    rec.close()
+    dt = time.perf_counter() - a
+    return ticks * (1 + CAN_PER_TICK) / dt, os.path.getsize(path)
+
+
+def generate_log(path: str, minutes: float) -> int:
+    """A `minutes`-long 1 kHz log (ticks, CAN, events), written synchronously."""
+    rec = Recorder(path, metadata={"rtctl": {"source": "bench", "rate_hz": str(RATE), "settle_s": "10"}},
+                   threaded=False)
+    ch = register_all(rec)
+    ev = rec.register("/events")
+    n = int(minutes * 60 * RATE)
+    rnd = random.Random(1).random
+    for k in range(n):
+        s = synth_tick(k, rnd)
+        t = k * 1_000_000
+        rec.put(ch[0], t, s)
+        for j in range(CAN_PER_TICK):
+            rec.put(ch[1 + (j & 1)], t, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+        if k % 60000 == 0:
+            rec.put(ev, t, log_message(t, "INFO", f"minute {k // 60000}"))
+    rec.close()
+    return n
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="length of the generated log for the summary timing")
+    ap.add_argument("--paced-s", type=float, default=3.0, help="length of each paced 1 kHz loop")
+    ap.add_argument("--reps", type=int, default=3, help="paced loop pairs (without / with recorder)")
+    ap.add_argument("--keep", metavar="DIR", help="keep the generated logs in DIR")
+    args = ap.parse_args(argv)
+    tmp = args.keep or tempfile.mkdtemp(prefix="bench_rec_")
+    os.makedirs(tmp, exist_ok=True)
+    try:
+        import orjson  # noqa: F401
+        backend = "orjson"
+    except ImportError:
+        backend = "stdlib json"
+    print(f"JSON backend: {backend}; python {sys.version.split()[0]}; load average {os.getloadavg()[0]:.2f}")
+
+    put_us, dropped, lines = [], 0, []
+    for rep in range(args.reps):          # alternate, since a shared VM's noise drifts
+        _, late0 = paced_loop(None, args.paced_s)
+        rec = Recorder(os.path.join(tmp, "paced.mcap"), metadata={"rtctl": {"source": "bench"}})
+        p, late1 = paced_loop(rec, args.paced_s)
+        rec.close()
+        put_us += p
+        dropped += rec.dropped
+        for name, late in (("without recorder", late0), ("with recorder   ", late1)):
+            lines.append(f"    rep {rep + 1} wake lateness {name}: p50 {_pct(late, 50):.0f} us, "
+                         f"p99 {_pct(late, 99):.0f} us, p99.9 {_pct(late, 99.9):.0f} us, max {max(late):.0f} us")
+    print(f"[1] put per tick (1 tick + {CAN_PER_TICK} CAN records = {1 + CAN_PER_TICK} puts), writer thread "
+          f"running, {len(put_us)} ticks: p50 {_pct(put_us, 50):.1f} us, p99 {_pct(put_us, 99):.1f} us, "
+          f"max {max(put_us):.1f} us; dropped {dropped}")
+    print("\n".join(lines))
+
+    rate, size = writer_rate(os.path.join(tmp, "rate.mcap"), 20000)
+    need = RATE * (1 + CAN_PER_TICK)
+    print(f"[2] writer sustained {rate:,.0f} records/s vs {need:,} records/s at 1 kHz "
+          f"-> headroom x{rate / need:.1f} (writer CPU {need / rate * 100:.1f} % of a core at 1 kHz)")
+    print(f"[3] {size / 20000:.0f} bytes per tick on disk (tick + {CAN_PER_TICK} CAN frames, zstd chunks)")
+
+    path = os.path.join(tmp, "ten_minutes.mcap")
+    a = time.perf_counter()
+    n = generate_log(path, args.minutes)
+    gen = time.perf_counter() - a
+    a = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "tools.rtctl_log.main", "summary", path, "--json"],
+                         capture_output=True, text=True)
+    dt = time.perf_counter() - a
+    ok = "ok" if out.returncode == 0 else f"FAILED rc={out.returncode}: {out.stderr.strip()}"
+    print(f"[4] rtctl-log summary of a {args.minutes:g}-minute 1 kHz log ({n:,} ticks, "
+          f"{os.path.getsize(path) / 1e6:.0f} MB, generated in {gen:.0f} s): {dt:.1f} s wall ({ok})")
+    if backend == "orjson":
+        a = time.perf_counter()
+        code = ("import sys; sys.modules['orjson'] = None\n"
+                "from tools.rtctl_log.main import main; sys.exit(main(['summary', sys.argv[1], '--json']))")
+        out = subprocess.run([sys.executable, "-c", code, path], capture_output=True, text=True)
+        print(f"    the same with the stdlib json (orjson hidden): {time.perf_counter() - a:.1f} s wall "
+              f"({'ok' if out.returncode == 0 else 'FAILED'})")
+    if not args.keep:
+        for f in os.listdir(tmp):
+            os.unlink(os.path.join(tmp, f))
+        os.rmdir(tmp)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

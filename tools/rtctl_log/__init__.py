@@ -1,0 +1,1 @@
+"""`rtctl-log`: inspect, summarise, plot and export rtctl flight-recorder logs."""
