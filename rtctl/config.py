@@ -88,8 +88,32 @@ def _check_poles(poles: np.ndarray, key: str) -> None:
 
 
 @dataclass(frozen=True)
+class Enhanced:
+    """The enhanced variant's parts (rtctl/enhanced.py), each switchable."""
+
+    predictor: bool = True        # delay compensation: predict the state to now
+    observer: bool = True         # disturbance observer on eps of (21)
+    tau_pos: float = 1.0          # s, position filter time constant (noisy positions)
+    k_vel: float = 1.0            # gain on velocity innovations of state estimates
+    k_theta: float = 1.0          # gain on heading innovations of state estimates
+    tau_eps: float = 0.1          # s, disturbance observer time constant
+    gyro_k: float = 0.2           # raw mode: gain on yaw-rate innovations per tick
+    wheel_k: float = 0.2          # raw mode: gain on wheel-speed vx innovations per tick
+    gps_k_pos: float = 0.1        # raw mode: gain on GPS position innovations per fix
+    gps_k_theta: float = 0.05     # raw mode: heading correction per metre of cross-track innovation
+    raw_icr_x: float = 0.37       # m, raw mode: ICR abscissa for the unmeasured skid (x_c -> a in turns)
+
+    def check(self) -> None:
+        positive(self, "tau_pos", "tau_eps")
+        for k in ("k_vel", "k_theta", "gyro_k", "wheel_k", "gps_k_pos", "gps_k_theta"):
+            if not 0 <= getattr(self, k) <= 1:
+                raise FieldError(k, getattr(self, k), "a gain in [0, 1]")
+
+
+@dataclass(frozen=True)
 class Controller:
-    variant: Literal["paper"] = "paper"
+    variant: Literal["paper", "enhanced"] = "paper"
+    enhanced: Enhanced = field(default_factory=Enhanced)
     d0: float = 0.18                # m, point D ahead of G; operative ICR constraint vy + d0 w = 0
     rate_hz: float = 1000.0
     stabilizer: Literal["robust", "linear"] = "robust"
@@ -361,9 +385,11 @@ class Runtime:
     """The controller node on the robot: watchdogs, faults, safe stop, real-time settings."""
 
     stale_periods: int = 25          # no estimate newer than this many periods: stale-estimate fault
+    max_age_s: float = 0.5           # an estimate older than this: stale-estimate fault
     invalid_limit: int = 20          # rejected estimate frames within one second: invalid-estimate fault
     max_tracking_error_m: float = 1.5
-    singular_speed: float = 0.3      # |eta1| < eta1_min while the reference moves faster: singularity fault
+    singular_speed: float = 0.3      # |eta1| < eta1_min while the reference moves faster ...
+    singular_s: float = 1.0          # ... for longer than this: singularity fault
     safe_stop: Literal["zero", "ramp"] = "zero"
     ramp_s: float = 0.5              # safe_stop: ramp -- torques go linearly to zero over this time
     sched_priority: int = 0          # SCHED_FIFO priority (1-99); 0: normal scheduling
@@ -373,7 +399,7 @@ class Runtime:
     spin_us: int = 0                 # sleep to this many us before the deadline, then spin
 
     def check(self) -> None:
-        positive(self, "stale_periods", "invalid_limit", "max_tracking_error_m", "ramp_s")
+        positive(self, "stale_periods", "max_age_s", "invalid_limit", "max_tracking_error_m", "ramp_s", "singular_s")
         if not 0 <= self.sched_priority <= 99:
             raise FieldError("sched_priority", self.sched_priority, "0 (off) or a SCHED_FIFO priority 1-99")
 

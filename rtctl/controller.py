@@ -66,6 +66,7 @@ class TrackingController:
         self.linear = cfg.stabilizer == "linear"
         self.stab = LinearStabilizer(cfg.linear) if self.linear else RobustStabilizer(cfg.robust, self.T)
         self.out = ControlOutput()
+        self.disturbance = [0.0, 0.0]   # eps_hat of (21), set by the enhanced variant's observer
         self.xi0 = xi0
         self.reset(xi0)
 
@@ -111,8 +112,10 @@ class TrackingController:
             R_x, F_y, M_r = resistive_forces(self.k, vx, vy, w, self.mu_hat, self.fr_hat, self.eps)
         else:
             R_x, F_y, M_r = resistive_forces(self.k, eta1, eta2, -eta2 / d0, self.mu_hat, self.fr_hat, self.eps)
-        A = m * u1 + (m / d0) * eta2 * eta2 + R_x
-        B = (m + self.I / (d0 * d0)) * u2 - (m / d0) * eta1 * eta2 + F_y - M_r / d0
+        # the disturbance estimate of (21), zero in the paper variant: u - eps_hat is commanded
+        dist = self.disturbance
+        A = m * (u1 - dist[0]) + (m / d0) * eta2 * eta2 + R_x
+        B = (m + self.I / (d0 * d0)) * (u2 - dist[1]) - (m / d0) * eta1 * eta2 + F_y - M_r / d0
         ra = 0.5 * self.r * A
         rb = self.r * d0 / (2.0 * self.tw) * B
         tau_l, tau_r = ra + rb, ra - rb
@@ -126,7 +129,7 @@ class TrackingController:
             self.stab.hold()
             # xi follows the acceleration the saturated torques really ask for
             A_sat = 2.0 * (ml_s + mr_s) / self.r
-            self.xi = (A_sat - (m / d0) * eta2 * eta2 - R_x) / m
+            self.xi = (A_sat - (m / d0) * eta2 * eta2 - R_x) / m + dist[0]
         else:
             self.xi = xi + self.T * v1
         mt = out.motor_torque

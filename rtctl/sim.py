@@ -10,10 +10,10 @@ import math
 from dataclasses import dataclass, field
 
 from firmware_sim.plant import make_plant
-from firmware_sim.sensors import EstimateStream
+from firmware_sim.sensors import EstimateStream, RawSensors
 
 from .config import Scenario
-from .controller import TrackingController
+from .variants import make_controller
 from .terrain import make_terrain
 from .trajectory import make_trajectory
 
@@ -39,10 +39,12 @@ class SimResult:
     error: list = field(default_factory=list, repr=False)
     path: list = field(default_factory=list, repr=False)
     peak_per_motor_nm: list = field(default_factory=list)
+    # chatter measure: RMS of the tick-to-tick change of a motor torque after settle_s (N m)
+    torque_step_rms_nm: float = math.nan
 
     def summary(self) -> dict:
         keys = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
-                "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks", "off_terrain_s", "peak_per_motor_nm")
+                "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks", "off_terrain_s", "peak_per_motor_nm", "torque_step_rms_nm")
         return {k: getattr(self, k) for k in keys}
 
 
@@ -51,7 +53,7 @@ def build(scenario: Scenario):
     traj = make_trajectory(scenario.trajectory)
     terrain = make_terrain(scenario.terrain)
     plant = make_plant(scenario, terrain)
-    ctrl = TrackingController(scenario.robot, scenario.controller, traj, scenario.initial.xi)
+    ctrl = make_controller(scenario, plant.full_state())
     return ctrl, plant, traj, terrain
 
 
@@ -68,15 +70,29 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
     ts, errs, path = [], [], []
     e = 0.0
     k = 0
-    sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)
-    est = None
+    raw = scenario.sensors.mode == "raw"
+    if raw:
+        sensors = RawSensors(scenario.sensors, scenario.robot.r, scenario.robot.t, scenario.sensors.seed)
+        r_w, t_w = scenario.robot.r, scenario.robot.t
+    else:
+        sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)
+        ctrl.observe(0.0, plant.full_state())  # the first estimate: the robot's initial state
+    prev_torque = None
+    chatter_sq, chatter_n = 0.0, 0
     for k in range(n):
         t = k * T
         x = plant.full_state()
-        m = sensors.update(t, x)
-        if m is not None or est is None:
-            est = m[1] if m is not None else x  # before the first estimate arrives: the initial state
-        out = ctrl.step(t, *est)
+        if raw:
+            fix, gyro, (wl, wr) = sensors.update(t, x)
+            if fix is not None:
+                ctrl.pred.gps(fix[0], fix[1], fix[2])
+            ctrl.pred.raw(t, gyro, r_w * (wl + wr) / 2, r_w * (wr - wl) / (2 * t_w))
+        else:
+            m = sensors.update(t, x)
+            if m is not None:
+                ctrl.observe(m[0], m[1])
+        out = ctrl.command(t, t)
+        est = ctrl.state() if raw or scenario.controller.variant == "enhanced" else ctrl.x
         zx, zy = plant.point_d(d0)
         ref = out.ref
         e = math.hypot(ref[0] - zx, ref[1] - zy)
@@ -89,11 +105,20 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
             if e > e_max:
                 e_max = e
         mt = out.motor_torque
+        if not (math.isfinite(mt[0]) and math.isfinite(mt[1])):
+            diverged = True
+            break
         for i in range(4):
             a = abs(mt[i])
             if a > peak[i]:
                 peak[i] = a
         sat += out.saturated
+        if t >= settle - 1e-12 and prev_torque is not None:
+            for i in (0, 1):  # motors 1 and 2 carry the two side torques
+                d = mt[i] - prev_torque[i]
+                chatter_sq += d * d
+            chatter_n += 2
+        prev_torque = (mt[0], mt[1])
         if recorder is not None:
             recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant)
         if keep_path:
@@ -109,4 +134,5 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
         settle_s=settle, rms_error_m=rms if not diverged else math.inf,
         max_error_m=e_max if not diverged else math.inf, final_error_m=e if not diverged else math.inf,
         peak_motor_torque_nm=max(peak), saturation_fraction=sat / max(ticks, 1), diverged=diverged,
-        ticks=ticks, off_terrain_s=off_terrain * T, t=ts, error=errs, path=path, peak_per_motor_nm=peak)
+        ticks=ticks, off_terrain_s=off_terrain * T, t=ts, error=errs, path=path, peak_per_motor_nm=peak,
+        torque_step_rms_nm=math.sqrt(chatter_sq / chatter_n) if chatter_n else math.nan)

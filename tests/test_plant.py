@@ -81,7 +81,8 @@ def test_in_a_tracked_turn_the_icr_leaves_d0_for_the_front_axle():
     xcs = []
     for k in range(int(40 / T)):
         x = plant.full_state()
-        plant.step(ctrl.step(k * T, *x).motor_torque, T)
+        ctrl.observe(k * T, x)
+        plant.step(ctrl.command(k * T, k * T).motor_torque, T)
         if k * T > 20:
             xcs.append(-x[4] / x[5])
     mean_xc = sum(xcs) / len(xcs)

@@ -9,6 +9,7 @@ import sys
 SUBCOMMANDS = {
     "sim": "Run a scenario in-process (controller and plant on a simulated clock).",
     "demo": "Run the paper scenario and print the summary.",
+    "run": "Run the controller as a CAN node (the robot, or HIL against firmware-sim).",
 }
 
 

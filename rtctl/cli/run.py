@@ -1,0 +1,119 @@
+"""`rtctl run SCENARIO`: the controller as a CAN node, at its fixed rate or one tick per Sync.
+
+Every run leaves an MCAP flight record (``--log``, default ``rtctl-run-<time>.mcap``).
+SIGINT/SIGTERM: safe stop, log flushed, exit 0. SIGUSR1: re-arm after a fault stop.
+Exit codes: 0 clean, 1 ended in a fault, 2 bad configuration.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from dataclasses import replace
+
+from .common import add_scenario_arguments, load
+
+
+def add_arguments(parser) -> None:
+    add_scenario_arguments(parser)
+    parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
+    parser.add_argument("--channel", help="python-can channel (overrides bus.channel)")
+    parser.add_argument("--sync", action="store_true", help="lock-step: one tick per Sync frame")
+    parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until a signal)")
+    parser.add_argument("--exit-on-stop", action="store_true", help="exit once a fault has stopped the robot")
+    parser.add_argument("--log", help="flight record path (MCAP)")
+    parser.add_argument("--no-log", action="store_true", help="do not write a flight record")
+    parser.add_argument("--priority", type=int, help="SCHED_FIFO priority (runtime.sched_priority)")
+    parser.add_argument("--cpu", type=int, help="CPU affinity (runtime.cpu)")
+    parser.add_argument("--mlockall", action="store_true", default=None, help="lock memory (runtime.mlockall)")
+    parser.add_argument("--dma-latency", action="store_true", default=None, help="hold /dev/cpu_dma_latency at 0")
+    parser.add_argument("--json", action="store_true", help="print the final statistics as one JSON object")
+
+
+class Signals:
+    def __init__(self):
+        self.stop = False
+        self.rearm = False
+        signal.signal(signal.SIGINT, self._stop)
+        signal.signal(signal.SIGTERM, self._stop)
+        signal.signal(signal.SIGUSR1, self._rearm)
+
+    def _stop(self, *_):
+        self.stop = True
+
+    def _rearm(self, *_):
+        self.rearm = True
+
+    def take_rearm(self) -> bool:
+        r, self.rearm = self.rearm, False
+        return r
+
+
+def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop=False, signals=None):
+    """Plain function behind the command; returns the statistics dict."""
+    from ..can.bus import BusConfig, EchoFilter, UDP_MULTICAST, make_bus
+    from ..can.codec import Codec
+    from ..flightlog import run_attachments, run_metadata
+    from ..loop import RealtimeSettings, run_fixed_rate, run_lockstep
+    from ..node import ControllerNode
+    from ..recorder import Recorder
+
+    b = scenario.bus
+    bus_cfg = BusConfig(interface=b.interface, channel=b.channel, bitrate=b.bitrate, hop_limit=b.hop_limit,
+                        receive_own_messages=b.receive_own_messages, extra=b.extra)
+    codec = Codec.from_dbc()
+    bus = make_bus(bus_cfg)
+    rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
+                   attachments=run_attachments(scenario)) if log_path else None
+    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if b.interface == UDP_MULTICAST else None,
+                          recorder=rec, sync=sync)
+    rt = RealtimeSettings(scenario.runtime)
+    signals = signals or Signals()
+    try:
+        if sync:
+            loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
+                                      exit_on_stop=exit_on_stop)
+        else:
+            loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
+                                        should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
+                                        should_rearm=signals.take_rearm)
+    finally:
+        rt.close()
+        if rec is not None:
+            rec.set_stats(overruns=node.overruns, rejected={k: v for k, v in node.validator.rejects.items() if v})
+            rec.close()
+        bus.shutdown()
+    stats = node.stats()
+    stats.update(loop_stats)
+    stats["realtime"] = {"applied": rt.applied, "refused": rt.refused}
+    stats["log"] = log_path
+    stats["stop_requested"] = signals.stop
+    if rec is not None:
+        stats["log_dropped"] = rec.dropped
+    return stats
+
+
+def run(args) -> int:
+    scenario = load(args)
+    if scenario is None:
+        return 2
+    bus = scenario.bus
+    if args.interface or args.channel:
+        bus = replace(bus, interface=args.interface or bus.interface, channel=args.channel or bus.channel)
+    rt = scenario.runtime
+    rt = replace(rt, **{k: v for k, v in (("sched_priority", args.priority), ("cpu", args.cpu),
+                                          ("mlockall", args.mlockall), ("dma_latency", args.dma_latency)) if v is not None})
+    scenario = replace(scenario, bus=bus, runtime=rt)
+    log_path = None if args.no_log else (args.log or time.strftime("rtctl-run-%Y%m%d-%H%M%S.mcap"))
+    try:
+        stats = run_node(scenario, sync=args.sync, duration=args.duration, log_path=log_path, exit_on_stop=args.exit_on_stop)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(stats))
+    else:
+        for k, v in stats.items():
+            print(f"{k:<14} {v}")
+    return 1 if stats["fault"] != "NONE" else 0

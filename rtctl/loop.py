@@ -1,0 +1,192 @@
+"""The one module that reads the clock: fixed-rate and lock-step pacing of the controller node.
+
+Fixed rate: absolute deadlines on CLOCK_MONOTONIC, slept to with
+``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` (ctypes; relative sleeps drift and pick
+up timer slack), optionally a short spin before the deadline (``runtime.spin_us``). A tick
+that ends after the next deadline is an overrun: the loop skips to the next deadline in the
+future, no catch-up bursts (as ros2_control). Per tick it records wake lateness and compute
+time. The garbage collector is frozen after start-up and disabled; the young generation is
+collected only in slack time, when the tick ended with more than half a period to spare.
+
+Real-time settings (SCHED_FIFO, CPU affinity, mlockall, /dev/cpu_dma_latency) are applied
+on request, each with a clear warning where the system refuses.
+
+Lock-step: one tick per Sync frame; the node's time is Sync.Tick x period, the simulator's.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import struct
+import sys
+import time
+
+CLOCK_MONOTONIC = 1
+TIMER_ABSTIME = 1
+NS = 1_000_000_000
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+try:
+    _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    _clock_nanosleep = _libc.clock_nanosleep
+    _clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
+    _libc.mlockall.argtypes = [ctypes.c_int]
+except (OSError, AttributeError):  # pragma: no cover - non-Linux
+    _libc = None
+    _clock_nanosleep = None
+
+
+def sleep_until(deadline_ns: int, _ts=_Timespec()) -> None:
+    """Sleep until CLOCK_MONOTONIC reaches deadline_ns (absolute), EINTR-safe."""
+    if _clock_nanosleep is None:
+        dt = (deadline_ns - time.monotonic_ns()) / NS
+        if dt > 0:
+            time.sleep(dt)
+        return
+    _ts.tv_sec, _ts.tv_nsec = divmod(deadline_ns, NS)
+    ref = ctypes.byref(_ts)
+    while _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ref, None) == 4:  # EINTR: sleep on
+        pass
+
+
+def warn(msg: str) -> None:
+    print(f"rtctl run: warning: {msg}", file=sys.stderr)
+
+
+class RealtimeSettings:
+    """Apply SCHED_FIFO, affinity, mlockall and cpu_dma_latency; keep what must stay open."""
+
+    def __init__(self, runtime):
+        self.applied: list[str] = []
+        self.refused: list[str] = []
+        self._dma = None
+        if runtime.cpu >= 0:
+            try:
+                os.sched_setaffinity(0, {runtime.cpu})
+                self.applied.append(f"affinity cpu {runtime.cpu}")
+            except OSError as exc:
+                self._refuse(f"CPU affinity {runtime.cpu} refused: {exc.strerror}")
+        if runtime.sched_priority > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(runtime.sched_priority))
+                self.applied.append(f"SCHED_FIFO {runtime.sched_priority}")
+            except OSError as exc:
+                self._refuse(f"SCHED_FIFO priority {runtime.sched_priority} refused: {exc.strerror} "
+                             "(needs root or CAP_SYS_NICE / an rtprio limit, see README)")
+        if runtime.mlockall:
+            if _libc is None or _libc.mlockall(3) != 0:  # MCL_CURRENT | MCL_FUTURE
+                err = ctypes.get_errno() if _libc is not None else 0
+                self._refuse(f"mlockall refused: {os.strerror(err) if err else 'unavailable'} (raise the memlock limit)")
+            else:
+                self.applied.append("mlockall")
+        if runtime.dma_latency:
+            try:
+                self._dma = open("/dev/cpu_dma_latency", "wb", buffering=0)
+                self._dma.write(struct.pack("i", 0))  # held while the file is open
+                self.applied.append("cpu_dma_latency 0")
+            except OSError as exc:
+                self._refuse(f"/dev/cpu_dma_latency refused: {exc.strerror}")
+
+    def _refuse(self, msg: str) -> None:
+        self.refused.append(msg)
+        warn(msg)
+
+    def close(self) -> None:
+        if self._dma is not None:
+            self._dma.close()
+            self._dma = None
+
+
+def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us: int = 0,
+                   should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False) -> dict:
+    """Tick ``node`` every period until the duration ends, or the node has stopped after a
+    stop request (or after a fault, with ``exit_on_stop``)."""
+    period = int(round(period_s * NS))
+    clock = time.monotonic_ns
+    recv = bus.recv
+    receive = node.receive
+    spin = spin_us * 1000
+    gc.collect()
+    gc.freeze()       # everything alive now is never scanned again
+    gc.disable()      # and no collection can start inside a tick
+    start = clock()
+    next_deadline = start + period
+    end = start + int(duration_s * NS) if duration_s else None
+    overruns = 0
+    lateness_max = 0
+    stop_seen = False
+    try:
+        while True:
+            if spin:
+                sleep_until(next_deadline - spin)
+                while clock() < next_deadline:
+                    pass
+            else:
+                sleep_until(next_deadline)
+            wake = clock()
+            late = wake - next_deadline
+            if late > lateness_max:
+                lateness_max = late
+            now = wake / NS
+            msg = recv(0.0)
+            while msg is not None:      # drain everything that arrived since the last tick
+                receive(msg, now)
+                msg = recv(0.0)
+            if not stop_seen and should_stop():
+                node.request_stop()
+                stop_seen = True
+            node.tick(now)
+            done = clock()
+            node.record(now, late / NS, (done - wake) / NS)
+            next_deadline += period
+            if done > next_deadline:    # overrun: skip to the next deadline in the future
+                missed = (done - next_deadline) // period + 1
+                overruns += missed
+                node.overruns = overruns
+                next_deadline += missed * period
+            elif next_deadline - done > period // 2:
+                gc.collect(0)           # slack time: collect the young generation only
+            if node.stopped:
+                if stop_seen or exit_on_stop:
+                    break
+                if should_rearm():
+                    node.rearm(now)
+            if end is not None and done >= end:
+                break
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    return {"overruns": overruns, "lateness_max_s": lateness_max / NS}
+
+
+def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
+                 exit_on_stop: bool = False) -> dict:
+    """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended)."""
+    recv = bus.recv
+    ticks = 0
+    stop_seen = False
+    while True:
+        msg = recv(timeout_s)
+        if msg is None:
+            break
+        now_guess = (node.last_sync_tick or 0) * period_s
+        k = node.receive(msg, now_guess)
+        if k is None:
+            continue
+        now = k * period_s
+        if not stop_seen and should_stop():
+            node.request_stop()
+            stop_seen = True
+        t0 = time.perf_counter_ns()
+        node.tick(now, sync_tick=k)
+        node.record(now, None, (time.perf_counter_ns() - t0) / NS)
+        ticks += 1
+        if node.stopped and (stop_seen or exit_on_stop):
+            break
+    return {"overruns": 0, "sync_ticks": ticks}

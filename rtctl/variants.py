@@ -1,0 +1,58 @@
+"""The two controller variants behind one interface, for the sim, the node and the sweep.
+
+``observe(t_m, values)`` takes a state estimate measured at t_m; ``observe_raw(...)`` and
+``observe_gps(...)`` take raw sensors; ``command(t, now)`` returns the tick's ControlOutput
+(t: trajectory time, now: the measurements' time base). ``state()`` is the state the law used.
+
+- paper: the faithful baseline: the newest estimate goes straight into the law (12)/(18)/(22).
+  From raw sensors it gets the same fusion as the enhanced variant without the observer.
+- enhanced: rtctl.enhanced (prediction to now, disturbance observer, filtering).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from .controller import TrackingController
+from .enhanced import EnhancedController
+
+
+class PaperController:
+    def __init__(self, robot, cfg, trajectory, xi0: float = 0.0):
+        self.law = TrackingController(robot, cfg, trajectory, xi0)
+        self.x = None
+        self.disturbance = self.law.disturbance
+
+    def reset(self, xi0=None) -> None:
+        self.law.reset(xi0)
+        self.x = None
+
+    def stabilizer_state(self) -> tuple:
+        return self.law.stabilizer_state()
+
+    def observe(self, t_m: float, values) -> None:
+        self.x = tuple(values)
+
+    def state(self):
+        return self.x
+
+    def command(self, t: float, now: float):
+        return self.law.step(t, *self.x)
+
+
+def make_controller(scenario, initial_state=None):
+    """The configured variant; in raw-sensor mode a fusion-based one, primed with the initial
+    state (a robot knows where it starts; GPS alone has no heading at rest)."""
+    c = scenario.controller
+    robot, traj_cfg = scenario.robot, scenario.trajectory
+    from .trajectory import make_trajectory
+    traj = make_trajectory(traj_cfg)
+    raw = scenario.sensors.mode == "raw"
+    if c.variant == "enhanced":
+        ctrl = EnhancedController(robot, c, traj, scenario.initial.xi)
+    elif raw:
+        ctrl = EnhancedController(robot, replace(c, enhanced=replace(c.enhanced, observer=False)), traj, scenario.initial.xi)
+    else:
+        return PaperController(robot, c, traj, scenario.initial.xi)
+    if raw and initial_state is not None:
+        ctrl.pred.measure(0.0, initial_state)
+    return ctrl
