@@ -473,18 +473,41 @@ def compose(path: str | Path) -> tuple[dict, Sources, Path]:
     base = path.parent
     for section in SECTIONS:
         ref = tree.get(section)
+        extra = {}
+        if isinstance(ref, dict) and "include" in ref:   # {include: FILE, key: value, ...}
+            extra = dict(ref)
+            ref = extra.pop("include")
+            if not isinstance(ref, str):
+                raise ConfigError(f"{path}: {section}.include: {ref!r}: expected the path of a YAML file")
         if isinstance(ref, str):
             sub = (base / ref).resolve()
             data = load_yaml(sub)
             if data is not None and not isinstance(data, dict):
                 raise ConfigError(f"{sub}: <top>: {data!r}: expected a mapping ({section})")
-            tree[section] = data or {}
+            tree[section] = _merge(data or {}, extra)
             sources.set(section, str(sub))
+            for key in _keypaths(extra, section):
+                sources.set(key, str(path))
             if section == "terrain":
                 tree["terrain"].setdefault("file", "")
                 if tree["terrain"]["file"]:
                     tree["terrain"]["file"] = str((sub.parent / tree["terrain"]["file"]).resolve())
     return tree, sources, base
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _keypaths(d: dict, prefix: str):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _keypaths(v, f"{prefix}.{k}")
+        else:
+            yield f"{prefix}.{k}"
 
 
 def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
