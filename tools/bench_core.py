@@ -31,6 +31,7 @@ def percentile(xs, q):
 
 def bench_step(scenario, n=20000):
     ctrl, plant, _, _ = build(scenario)
+    ctrl = ctrl.law  # the paper's law itself: one tick of (12), (18), (22)
     T = scenario.controller.period
     states = []
     for k in range(n):
@@ -62,6 +63,7 @@ def solve_ivp_loop(scenario, duration):
     from scipy.integrate import solve_ivp
 
     ctrl, plant, traj, _ = build(scenario)
+    ctrl = ctrl.law
     T = scenario.controller.period
     x = list(plant.full_state())
     d0 = scenario.controller.d0
