@@ -25,10 +25,10 @@ import math
 import can
 
 from .can.codec import ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, EstimateAssembler, FaultCode, FrameValidator
-from .controller import ControlOutput, TrackingController
+from .controller import ControlOutput
+from .variants import make_controller
 from .flightlog import NS, tick_tuple
 from .recorder import encode_can, encode_reject, encode_tick, log_message, pose_message, transform_message
-from .trajectory import make_trajectory
 
 INIT, WAIT_ESTIMATE, RUNNING, FAULT, STOPPED = (ControllerState.INIT, ControllerState.WAIT_ESTIMATE,
                                                 ControllerState.RUNNING, ControllerState.FAULT, ControllerState.STOPPED)
@@ -48,8 +48,7 @@ class ControllerNode:
         self.sc, self.codec, self.bus = scenario, codec, bus
         self.rt = scenario.runtime
         self.T = scenario.controller.period
-        self.traj = make_trajectory(scenario.trajectory)
-        self.ctrl = TrackingController(scenario.robot, scenario.controller, self.traj, scenario.initial.xi)
+        self.ctrl = make_controller(scenario)
         self.tx = Transmitter(codec)
         self.validator = FrameValidator(codec)
         self.echo = echo_filter
@@ -121,6 +120,7 @@ class ControllerNode:
             self.fault = FaultCode.NONE
             self.ctrl.reset()
             self.est = None
+            self.assembler.reset()
             self._set_state(now, WAIT_ESTIMATE, why="re-armed")
 
     @property
@@ -160,6 +160,8 @@ class ControllerNode:
             if e is not None and (self.est is None or _age(e.time, self.est.time) > 0):
                 self.est = e
                 self.est_new_tick = self.tick_count
+                # the measurement time in the loop's time base (the Time signal wraps)
+                self.ctrl.observe(now - _age(now, e.time), (e.x, e.y, e.theta, e.vx, e.vy, e.w))
         elif cid == self.sync_id:
             self.last_sync_tick = values[0]
             return values[0]
@@ -195,8 +197,8 @@ class ControllerNode:
                 self._trip(now, FaultCode.ESTIMATE_TIMEOUT, f"estimate {self.age * 1e3:.0f} ms old")
             else:
                 t = sync_tick * self.T if sync_tick is not None and self.sync else now - self.t_run0
-                self._est_tuple = (est.x, est.y, est.theta, est.vx, est.vy, est.w)
-                out = self.ctrl.step(t, *self._est_tuple)
+                out = self.ctrl.command(t, now)
+                self._est_tuple = self.ctrl.state()
                 self.last_out = out
                 self.torque = tuple(out.motor_torque)
                 err = math.hypot(out.e1, out.e2)

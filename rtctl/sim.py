@@ -57,8 +57,13 @@ def build(scenario: Scenario):
     return ctrl, plant, traj, terrain
 
 
-def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimResult:
+def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: bool = False) -> SimResult:
+    """Run the closed loop. ``wire``: pass estimates and torques through the CAN codec, as a
+    lock-step run over the bus does (quantization, heading wrap)."""
     ctrl, plant, traj, terrain = build(scenario)
+    if wire:
+        from .can.wire import WireModel
+        wire = WireModel()
     T = scenario.controller.period
     n = int(round(scenario.duration_s / T))
     d0 = scenario.controller.d0
@@ -76,7 +81,8 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
         r_w, t_w = scenario.robot.r, scenario.robot.t
     else:
         sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)
-        ctrl.observe(0.0, plant.full_state())  # the first estimate: the robot's initial state
+        if not wire:
+            ctrl.observe(0.0, plant.full_state())  # the first estimate: the robot's initial state
     prev_torque = None
     chatter_sq, chatter_n = 0.0, 0
     for k in range(n):
@@ -90,7 +96,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
         else:
             m = sensors.update(t, x)
             if m is not None:
-                ctrl.observe(m[0], m[1])
+                ctrl.observe(*(wire.estimate(*m) if wire else m))
         out = ctrl.command(t, t)
         est = ctrl.state() if raw or scenario.controller.variant == "enhanced" else ctrl.x
         zx, zy = plant.point_d(d0)
@@ -125,7 +131,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False) -> SimR
             ts.append(t)
             errs.append(e)
             path.append((zx, zy))
-        plant.step(mt, T)
+        plant.step(wire.torques(k, mt) if wire else mt, T)
         off_terrain += not plant.on_terrain
     ticks = k + 1 if n else 0
     rms = math.sqrt(sq_sum / n_settled) if n_settled else math.nan

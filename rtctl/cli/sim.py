@@ -8,16 +8,18 @@ def add_arguments(parser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP flight record")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--wire", action="store_true",
+                        help="pass estimates and torques through the CAN codec (reproduces a lock-step HIL run)")
 
 
-def run_sim(scenario, log_path=None):
+def run_sim(scenario, log_path=None, wire=False):
     """Plain function behind the command: returns the SimResult."""
     from ..sim import simulate
     if log_path is None:
-        return simulate(scenario)
+        return simulate(scenario, wire=wire)
     from ..flightlog import SimRecorder
     with SimRecorder(log_path, scenario, source="sim") as rec:
-        result = simulate(scenario, recorder=rec)
+        result = simulate(scenario, recorder=rec, wire=wire)
         rec.finish(result)
     return result
 
@@ -26,6 +28,6 @@ def run(args) -> int:
     scenario = load(args)
     if scenario is None:
         return 2
-    result = run_sim(scenario, args.log)
+    result = run_sim(scenario, args.log, args.wire)
     print_summary(result.summary(), args.json, scenario.warnings)
     return 1 if result.diverged else 0

@@ -1,0 +1,155 @@
+"""Real-time benchmark: `rtctl run` against `firmware-sim` (real time) beside cyclictest.
+
+In one session on this machine, one after the other (they would fight for the 2 cores):
+
+1. ``cyclictest -m -p 80 -i 1000`` for the run length, every wake-up recorded (-v);
+2. ``rtctl run`` at 1 kHz, SCHED_FIFO 80, mlockall, cpu_dma_latency 0 (as cyclictest), against
+   ``firmware-sim --mode realtime`` over udp_multicast on an interface-local ff11: group;
+3. the same pair at 500 Hz, and cyclictest at a 2 ms interval;
+
+then prints both wake-lateness distributions side by side (p50, p99, p99.9, max), the ratio
+of the p99s, the overruns against cyclictest's wake-ups later than one period, the tick's
+compute time (p50, p99, including codec and logging hand-off), and resident memory at start and
+at the end (``--soak 600`` runs a 10-minute 500 Hz soak and reports the growth per minute).
+
+Run as root: sudo .venv/bin/python tools/bench_realtime.py [--seconds 60] [--soak 600] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
+
+
+def cyclictest(seconds: float, interval_us: int) -> list[float]:
+    """Wake-up latencies in microseconds, one per loop."""
+    loops = int(seconds * 1e6 / interval_us)
+    out = subprocess.run(["cyclictest", "-m", "-p", "80", "-i", str(interval_us), "-l", str(loops), "-q", "-v"],
+                         capture_output=True, text=True, check=True).stdout
+    lat = []
+    for line in out.splitlines():
+        m = re.match(r"\s*\d+:\s*\d+:\s*(\d+)\s*$", line)
+        if m:
+            lat.append(float(m.group(1)))
+    return lat
+
+
+def rss_kb(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_every: float = 0.0):
+    common = ["--set", f"controller.rate_hz={rate_hz}", "--set", "bus.interface=udp_multicast",
+              "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}",
+              "--set", f"duration_s={seconds + 15}", "--set", "settle_s=10", "--set", "trajectory.kind=circle",
+              "--set", "trajectory.center=[25, 25]", "--set", "trajectory.radius=5", "--set", "trajectory.speed=1.0",
+              "--set", "trajectory.phase=-1.5707963", "--set", "initial.X=24.82", "--set", "initial.Y=20",
+              "--set", "initial.theta_deg=0", "--set", "initial.vx=0", "--set", "initial.vy=0", "--set", "initial.w=0"]
+    sim = subprocess.Popen([str(BIN / "firmware-sim"), "paper", "--mode", "realtime", *common, "--json"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *common, "--priority", "80", "--mlockall",
+                            "--dma-latency", "--duration", str(seconds), "--log", str(log), "--json"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rss = []
+    t0 = time.monotonic()
+    time.sleep(2.0)
+    while ctl.poll() is None:
+        try:
+            rss.append((time.monotonic() - t0, rss_kb(ctl.pid)))
+        except OSError:
+            break
+        time.sleep(sample_rss_every or 1.0)
+    out, err = ctl.communicate()
+    sim.terminate()
+    sim.communicate(timeout=30)
+    if ctl.returncode not in (0, 1):
+        raise SystemExit(f"rtctl run failed ({ctl.returncode}): {err}")
+    stats = json.loads(out.strip().splitlines()[-1])
+    late, comp = [], []
+    from tools.rtctl_log.reader import open_log
+    for _, _, data in open_log(str(log)).messages(["/rtctl/tick"]):
+        msg = json.loads(data)
+        if msg.get("wake_lateness_s") is not None:
+            late.append(msg["wake_lateness_s"] * 1e6)
+            comp.append(msg["compute_s"] * 1e6)
+    return stats, late[int(rate_hz):], comp[int(rate_hz):], rss  # skip the first second (start-up)
+
+
+def row(name, xs):
+    return f"| {name} | {len(xs)} | {pct(xs, 50):.0f} | {pct(xs, 99):.0f} | {pct(xs, 99.9):.0f} | {max(xs) if xs else float('nan'):.0f} |"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--soak", type=float, default=0.0, help="also a soak of this many seconds at 500 Hz (RSS growth)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-"))
+    port = 43000 + os.getpid() % 2000
+    res = {}
+    ct1 = cyclictest(args.seconds, 1000)
+    st1, late1, comp1, rss1 = hil_run(1000, args.seconds, port, tmp / "run1k.mcap")
+    ct2 = cyclictest(args.seconds, 2000)
+    st2, late2, comp2, rss2 = hil_run(500, args.seconds, port + 1, tmp / "run500.mcap")
+    res["cyclictest_1k_us"] = {q: pct(ct1, q) for q in (50, 99, 99.9)} | {"max": max(ct1)}
+    res["rtctl_1k_us"] = {q: pct(late1, q) for q in (50, 99, 99.9)} | {"max": max(late1)}
+    res["p99_ratio_1k"] = pct(late1, 99) / pct(ct1, 99)
+    res["overruns_1k"] = st1["overruns"]
+    res["cyclictest_1k_late_over_1ms"] = sum(v > 1000 for v in ct1)
+    res["overruns_500"] = st2["overruns"]
+    res["cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct2)
+    res["compute_1k_us"] = {"p50": pct(comp1, 50), "p99": pct(comp1, 99)}
+    res["compute_500_us"] = {"p50": pct(comp2, 50), "p99": pct(comp2, 99)}
+    res["rss_kb_start_end_1k"] = [rss1[0][1], rss1[-1][1]] if rss1 else None
+    res["realtime_applied"] = st1["realtime"]
+    if args.soak:
+        st3, _, _, rss3 = hil_run(500, args.soak, port + 2, tmp / "soak.mcap", sample_rss_every=5.0)
+        minutes = (rss3[-1][0] - rss3[0][0]) / 60
+        res["soak_rss_kb_start_end"] = [rss3[0][1], rss3[-1][1]]
+        res["soak_rss_growth_kb_per_min"] = (rss3[-1][1] - rss3[0][1]) / max(minutes, 1e-9)
+        res["soak_overruns"] = st3["overruns"]
+    if args.json:
+        print(json.dumps(res))
+        return
+    print(f"wake lateness, {args.seconds:g} s each, same session (us)")
+    print("| loop | wake-ups | p50 | p99 | p99.9 | max |")
+    print("|---|---|---|---|---|---|")
+    print(row("cyclictest -m -p 80 -i 1000", ct1))
+    print(row("rtctl run, 1 kHz", late1))
+    print(row("cyclictest -m -p 80 -i 2000", ct2))
+    print(row("rtctl run, 500 Hz", late2))
+    print(f"p99 ratio rtctl / cyclictest at 1 kHz: {res['p99_ratio_1k']:.2f}")
+    print(f"1 kHz: overruns {st1['overruns']}, cyclictest wake-ups later than 1 ms: {res['cyclictest_1k_late_over_1ms']}")
+    print(f"500 Hz: overruns {st2['overruns']}, cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
+    print(f"tick compute (us): 1 kHz p50 {res['compute_1k_us']['p50']:.0f} p99 {res['compute_1k_us']['p99']:.0f}; "
+          f"500 Hz p50 {res['compute_500_us']['p50']:.0f} p99 {res['compute_500_us']['p99']:.0f}")
+    if rss1:
+        print(f"RSS of rtctl run: {rss1[0][1] / 1024:.1f} MB at start, {rss1[-1][1] / 1024:.1f} MB after {args.seconds:g} s")
+    if args.soak:
+        print(f"soak {args.soak:g} s at 500 Hz: RSS {res['soak_rss_kb_start_end'][0] / 1024:.1f} -> "
+              f"{res['soak_rss_kb_start_end'][1] / 1024:.1f} MB, {res['soak_rss_growth_kb_per_min']:.0f} kB/min, "
+              f"overruns {res['soak_overruns']}")
+    print(f"real-time settings: {st1['realtime']}")
+
+
+if __name__ == "__main__":
+    main()
