@@ -12,7 +12,8 @@ State machine (the state and fault code go out in every CtrlStatus frame and int
   ``runtime.stale_periods`` ticks, or one older than ``max_age_s``), invalid estimate frames
   beyond ``invalid_limit`` per second, bus error (a send fails, error frames), tracking error
   beyond ``max_tracking_error_m``, the eta1 singularity while the reference moves faster than
-  ``singular_speed`` for longer than ``singular_s``, an emergency stop frame.
+  ``singular_speed`` for longer than ``singular_s``, an emergency stop frame, the drives
+  reporting their watchdog tripped, a fault or a latched e-stop (DriveStatus).
 - FAULT: a safe stop, zero torque at once or a linear ramp to zero over ``ramp_s``; then
 - STOPPED: zero torque until :meth:`rearm` (the CLI maps SIGUSR1 to it).
 
@@ -24,7 +25,8 @@ import math
 
 import can
 
-from .can.codec import ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, EstimateAssembler, FaultCode, FrameValidator
+from .can.codec import (ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, DriveStatus, EstimateAssembler, FaultCode,
+                        FrameValidator)
 from .controller import ControlOutput
 from .variants import make_controller
 from .flightlog import NS, tick_tuple
@@ -57,6 +59,7 @@ class ControllerNode:
         self.est_ids = frozenset(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
         self.estop_id = codec.frame_id("EStop")
         self.sync_id = codec.frame_id("Sync")
+        self.drive_id = codec.frame_id("DriveStatus")
         self.state = INIT
         self.fault = FaultCode.NONE
         self.tick_count = 0
@@ -168,6 +171,15 @@ class ControllerNode:
         elif cid == self.estop_id:
             self.estop = True
             self._trip(now, FaultCode.ESTOP, "emergency stop frame received")
+        elif cid == self.drive_id and self.state == RUNNING:
+            d = DriveStatus(*values)
+            if d.estop_latched:
+                self.estop = True
+                self._trip(now, FaultCode.ESTOP, "drives report a latched emergency stop")
+            elif d.watchdog:
+                self._trip(now, FaultCode.DRIVE_WATCHDOG, "drives report their command watchdog tripped")
+            elif d.fault:
+                self._trip(now, FaultCode.DRIVE_FAULT, f"drives report fault {d.fault}")
         return None
 
     # -- tick

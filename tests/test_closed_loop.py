@@ -67,3 +67,13 @@ def test_anti_windup_limits_a_saturated_start():
     assert aw.saturation_fraction > 0
     assert not aw.diverged
     assert no.diverged or no.rms_error_m > aw.rms_error_m
+
+
+def test_wire_quantization_does_not_limit_tracking():
+    """Estimates at 0.1 mm, 0.1 mm/s, 1e-5 rad, 1e-5 rad/s and torques at 0.005 N m: the codec
+    changes the RMS error by under 0.1 mm. (At 1 mm/s on the velocities it was 6.7 mm on soil
+    equal to the estimates: the compensation's tanh(v / 0.01 m/s) amplifies a coarse vy.)"""
+    for name, tol in (("paper-constant", 0.0001), ("paper", 0.0001)):
+        sc = load_scenario(SCENARIOS / f"{name}.yaml")
+        plain, wire = simulate(sc), simulate(sc, wire=True)
+        assert abs(plain.rms_error_m - wire.rms_error_m) < tol, name

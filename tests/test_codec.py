@@ -378,12 +378,12 @@ def test_estimate_assembler_seq_and_time_wrap(codec):
     tx, asm = Transmitter(codec), EstimateAssembler(codec)
     times = [4294.9, 4294.95, 0.03, 0.08]  # the 32-bit microsecond clock wraps
     out = []
-    for k, t in zip(range(4094, 4098), times):  # seq 4094, 4095, 0, 1
+    for k, t in zip(range(254, 258), times):  # seq 254, 255, 0, 1
         for fid, data in tx.estimate_frames(Estimate(k, t, 0, 0, 0, 0, 0, 0)):
             name, _, values = codec.decode(fid, data)
             e = asm.feed(name, values)
         out.append(e)
-    assert [e.seq for e in out] == [4094, 4095, 0, 1]
+    assert [e.seq for e in out] == [254, 255, 0, 1]
     assert [e.time for e in out] == pytest.approx([4294.9, 4294.95, 4294.967296 + 0.03, 4294.967296 + 0.08])
 
 
@@ -397,10 +397,10 @@ def test_estimate_assembler_resyncs_after_sender_restart(codec):
             r = asm.feed(name, values)
         return r
 
-    assert send(3000).seq == 3000
-    assert [send(s) for s in (2000, 2001)] == [None, None]  # behind 3000 (mod 4096)
-    assert send(2002).seq == 2002  # third in a row: taken as a restart
-    assert send(2003).seq == 2003 and asm.stale == 3
+    assert send(200).seq == 200
+    assert [send(s) for s in (150, 151)] == [None, None]  # behind 200 (mod 256)
+    assert send(152).seq == 152  # third in a row: taken as a restart
+    assert send(153).seq == 153 and asm.stale == 3
 
 
 def test_set_assembler_window_bounds_memory(codec):

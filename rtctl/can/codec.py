@@ -413,7 +413,7 @@ class FrameValidator:
 TORQUE_MESSAGES = ("TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4")
 ESTIMATE_MESSAGES = ("EstimateX", "EstimateY", "EstimateYaw", "EstimateTime")
 TIME_WRAP = (1 << 32) * 1e-6  # EstimateTime.Time wraps after 4294.967296 s
-SEQ_MODULO = 1 << 12
+SEQ_MODULO = 1 << 8
 
 
 class CtrlStatus(NamedTuple):

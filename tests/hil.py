@@ -1,0 +1,105 @@
+"""Hardware-in-the-loop harness: `rtctl run` and `firmware-sim` as two processes on one bus.
+
+Transports: ``udp_multicast`` on an interface-local ff11: group with hop_limit 0 (always,
+here), and real SocketCAN ``vcan0`` where it exists (natively, or inside the QEMU VM of
+tools/vcan_qemu.sh). Each run gets its own UDP port so runs cannot hear each other.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+_ports = itertools.count(44000 + (os.getpid() * 7) % 3000)
+HAS_VCAN = Path("/sys/class/net/vcan0").exists()
+
+TRANSPORTS = [
+    pytest.param("udp_multicast", id="udp_multicast"),
+    pytest.param("socketcan", id="vcan0", marks=[
+        pytest.mark.vcan,
+        pytest.mark.skipif(not HAS_VCAN, reason="no vcan0 here (needs a SocketCAN kernel; tools/vcan_qemu.sh boots one)")]),
+]
+
+
+def bus_args(transport: str) -> list[str]:
+    if transport == "udp_multicast":
+        return ["--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}",
+                "--set", f"bus.extra.port={next(_ports)}"]
+    return ["--set", "bus.interface=socketcan", "--set", "bus.channel=vcan0"]
+
+
+def _cmd(tool: str) -> list[str]:
+    if tool == "rtctl":
+        return [sys.executable, "-m", "rtctl.cli.main"]
+    return [sys.executable, "-m", "firmware_sim.cli"]
+
+
+class Run:
+    """One controller + one simulator on a fresh bus."""
+
+    def __init__(self, tmp: Path, scenario: str, transport: str, *, sets=(), sim_mode="lockstep",
+                 ctl_args=(), sim_args=()):
+        self.tmp = Path(tmp)
+        self.ctl_log = self.tmp / "ctl.mcap"
+        self.sim_log = self.tmp / "sim.mcap"
+        common = bus_args(transport) + [a for kv in sets for a in ("--set", kv)]
+        sync = ["--sync"] if sim_mode == "lockstep" else []
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.ctl = subprocess.Popen(_cmd("rtctl") + ["run", scenario, *common, *sync, "--log", str(self.ctl_log),
+                                                     "--json", *ctl_args],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+        self.sim = subprocess.Popen(_cmd("firmware-sim") + [scenario, *common, "--mode", sim_mode, "--log",
+                                                            str(self.sim_log), "--json", *sim_args],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=env)
+
+    def wait(self, timeout: float = 240.0):
+        """Wait for both; returns (controller stats, simulator summary)."""
+        try:
+            sim_out, sim_err = self.sim.communicate(timeout=timeout)
+        finally:
+            if self.ctl.poll() is None:
+                try:
+                    self.ctl.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    self.ctl.send_signal(signal.SIGTERM)
+        ctl_out, ctl_err = self.ctl.communicate(timeout=30)
+        self.ctl_rc, self.sim_rc = self.ctl.returncode, self.sim.returncode
+        self.ctl_err, self.sim_err = ctl_err, sim_err
+        return _last_json(ctl_out, ctl_err), _last_json(sim_out, sim_err)
+
+    def kill(self):
+        for p in (self.ctl, self.sim):
+            if p.poll() is None:
+                p.kill()
+
+
+def _last_json(out: str, err: str) -> dict:
+    for line in reversed(out.strip().splitlines()):
+        if line.startswith("{"):
+            return json.loads(line)
+    raise AssertionError(f"no JSON summary; stderr:\n{err[-3000:]}")
+
+
+def messages(path: Path, topic: str):
+    """Decoded JSON messages of one topic of an MCAP flight record."""
+    from tools.rtctl_log.reader import open_log
+    return [(t, json.loads(bytes(d))) for _, t, d in open_log(str(path)).messages([topic])]
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")

@@ -1,0 +1,212 @@
+"""HIL: `rtctl run` and `firmware-sim` as separate processes over a bus (issues 3, 4 and 6).
+
+Every test runs on udp_multicast here and on SocketCAN vcan0 wherever it exists.
+"""
+import math
+import signal
+import time
+
+import pytest
+import yaml
+
+from rtctl.config import load_scenario
+from rtctl.sim import simulate
+
+from conftest import ROOT, SCENARIOS
+from hil import TRANSPORTS, Run, messages, wait_for
+
+pytestmark = pytest.mark.hil
+SHORT = ["duration_s=16", "settle_s=10"]
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_lockstep_paper_equals_in_process_with_the_wire_modelled(tmp_path, transport):
+    run = Run(tmp_path, "paper", transport, sets=SHORT)
+    ctl, sim = run.wait()
+    assert run.sim_rc == 0 and sim["ended"] == "complete", run.sim_err[-2000:]
+    assert ctl["fault"] == "NONE" and ctl["rejected"] == {}
+    ref = simulate(load_scenario(SCENARIOS / "paper.yaml", SHORT), wire=True, keep_path=True)
+    # exactly the in-process numbers once the codec's quantization is modelled
+    assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, rel=1e-9, abs=1e-12)
+    assert sim["max_error_m"] == pytest.approx(ref.max_error_m, rel=1e-9, abs=1e-12)
+    truth = messages(run.sim_log, "/sim/truth")
+    assert len(truth) == len(ref.path)
+    worst = max(math.hypot(m["zx"] - p[0], m["zy"] - p[1]) for (_, m), p in zip(truth, ref.path))
+    assert worst < 1e-9
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
+    """Issue 6: one enhanced scenario over the bus gives the in-process result."""
+    sets = ["duration_s=16", "settle_s=10"]
+    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=sets)
+    ctl, sim = run.wait()
+    assert sim["ended"] == "complete" and ctl["fault"] == "NONE"
+    ref = simulate(load_scenario(SCENARIOS / "enhanced-delay-noise.yaml", sets), wire=True)
+    assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, rel=1e-9)
+    assert sim["rms_error_m"] < 0.03
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
+    """10 s in real time at the default rate (500 Hz), a circle from rest on the reference terrain."""
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8"], sim_mode="realtime",
+              ctl_args=["--duration", "10"])
+    ctl, sim = run.wait()
+    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
+    assert isinstance(ctl["overruns"], int)
+    ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
+    assert len(ticks) > 4000
+    running = [m for m in ticks if m["state"] == "RUNNING"]
+    assert all(m["wake_lateness_s"] is not None and m["compute_s"] is not None for m in running)
+    late = sorted(m["wake_lateness_s"] for m in running)
+    assert late[len(late) // 2] < 0.002          # generous: the median wake-up within a period
+    # the controller's own overrun count goes out in its status frames, as the log shows
+    stats = [m for _, m in messages(run.ctl_log, "/rtctl/stats")]
+    assert stats[-1].get("overruns") == ctl["overruns"]
+    errors = [m["error"]["pos_norm"] for m in running[-1000:]]
+    assert max(errors) < 0.3
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_injected_delay_and_noise_reach_the_controller(tmp_path, transport):
+    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=["duration_s=6", "settle_s=2"])
+    ctl, sim = run.wait()
+    ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick") if m["state"] == "RUNNING"]
+    ages = [m["estimate"]["age_s"] for m in ticks[100:]]
+    assert min(ages) == pytest.approx(0.06, abs=1e-6) and max(ages) == pytest.approx(0.06, abs=0.0021)
+    # the controller's raw received estimates carry the simulator's noise: compare the
+    # received EstimateX frames with the truth 60 ms earlier
+    from rtctl.can.codec import Codec
+    codec = Codec.from_dbc()
+    xid = codec.frame_id("EstimateX")
+    truth = {round(m["t"] / 0.002): m["X"] for _, m in messages(run.sim_log, "/sim/truth")}
+    diffs = []
+    for t_ns, m in messages(run.ctl_log, "/can/rx"):
+        if m["id"] == xid:
+            name, _, (seq, x, vx) = codec.decode(xid, bytes.fromhex(m["data"]))
+            k = round(t_ns / 1e9 / 0.002) - 30   # measured 60 ms before it was received
+            if k in truth:
+                diffs.append(x - truth[k])
+    assert len(diffs) > 1000
+    assert 0.09 < max(abs(d) for d in diffs) <= 0.1 + 1e-3     # uniform in [-0.1, 0.1] m
+    assert abs(sum(diffs) / len(diffs)) < 0.01
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_path, transport):
+    run = Run(tmp_path, "faults/corrupt", transport)
+    ctl, sim = run.wait()
+    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
+    assert ctl["rejected"].get("bad_crc", 0) > 10
+    rejected = [m for _, m in messages(run.ctl_log, "/can/rejected")]
+    assert sum(m["reason"] == "bad_crc" for m in rejected) == ctl["rejected"]["bad_crc"]
+    assert sim["max_error_m"] < 0.15
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_repeated_frames_are_rejected_and_do_not_feed_the_watchdog(tmp_path, transport):
+    run = Run(tmp_path, "faults/replay", transport)
+    ctl, sim = run.wait()
+    assert sim["rejects"].get("repeated_counter", 0) > 0
+    trip = sim["watchdog_trips"][0]
+    # the replayed copies start at t = 10 s; the watchdog trips 50 ms after the last fresh set
+    assert trip["t_last_command"] == pytest.approx(10.0, abs=0.01)
+    assert trip["t_zero_torque"] - trip["t_last_command"] <= 0.05 + 0.002
+    assert ctl["state"] == "STOPPED" and ctl["fault"] == "DRIVE_WATCHDOG"
+
+
+def fault_cases():
+    for path in sorted((SCENARIOS / "faults").glob("*.yaml")):
+        expect = yaml.safe_load(path.read_text()).get("expect") or {}
+        yield pytest.param(path.stem, expect, id=path.stem)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("name, expect", list(fault_cases()))
+def test_fault_scenarios_end_in_their_expected_state(tmp_path, transport, name, expect):
+    run = Run(tmp_path, f"faults/{name}", transport)
+    ctl, sim = run.wait()
+    assert ctl["state"] == expect["state"], (ctl, run.ctl_err[-1500:])
+    if "fault" in expect:
+        assert ctl["fault"] == expect["fault"]
+    if "max_error_m" in expect:
+        assert sim["max_error_m"] <= expect["max_error_m"]
+    if expect["state"] == "STOPPED":
+        # after the fault every torque command is zero (safe_stop: zero)
+        ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
+        k = next(i for i, m in enumerate(ticks) if m["state"] in ("FAULT", "STOPPED"))
+        assert all(v == 0.0 for m in ticks[k:] for v in m["motor_torque"])
+        events = [m["message"] for _, m in messages(run.ctl_log, "/events")]
+        assert any(f"fault {expect['fault']}" in e for e in events)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_tracking_error_fault_stops_safely(tmp_path, transport):
+    run = Run(tmp_path, "paper", transport, sets=SHORT + ["runtime.max_tracking_error_m=0.05"])
+    ctl, _ = run.wait()
+    assert ctl["state"] == "STOPPED" and ctl["fault"] == "TRACKING_ERROR"
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_ramp_safe_stop(tmp_path, transport):
+    """safe_stop: ramp -- after an e-stop-free fault the torques fall linearly to zero."""
+    run = Run(tmp_path, "faults/freeze", transport, sets=["runtime.safe_stop=ramp", "runtime.ramp_s=0.2"])
+    ctl, _ = run.wait()
+    assert ctl["state"] == "STOPPED"
+    ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
+    k = next(i for i, m in enumerate(ticks) if m["state"] == "FAULT")
+    mags = [max(abs(v) for v in m["motor_torque"]) for m in ticks[k - 1:k + 120]]
+    assert mags[0] > 5
+    assert all(b <= a + 1e-9 for a, b in zip(mags, mags[1:]))     # never rising
+    assert mags[-1] == 0.0 and any(0 < m < mags[0] for m in mags)  # through values in between
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(tmp_path, transport):
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
+    try:
+        wait_for(lambda: run.ctl_log.exists() and run.ctl_log.stat().st_size > 200_000, 30, "the controller running")
+        time.sleep(0.5)
+        run.ctl.kill()                      # SIGKILL: no safe stop, no last frame
+        ctl_rc = run.ctl.wait(timeout=10)
+        assert ctl_rc == -signal.SIGKILL
+        sim_out, _ = run.sim.communicate(timeout=60)
+    finally:
+        run.kill()
+    from hil import _last_json
+    sim = _last_json(sim_out, "")
+    trip = sim["watchdog_trips"][0]
+    dt = trip["t_zero_torque"] - trip["t_last_command"]
+    assert 0 < dt <= 0.05 + 0.004           # watchdog 50 ms, plus at most two real-time ticks
+    truth = [m for _, m in messages(run.sim_log, "/sim/truth") if m["t"] > trip["t_zero_torque"] + 0.003]
+    assert truth and all(v == 0.0 for m in truth for v in m["applied_torque"])
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, transport):
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
+    try:
+        wait_for(lambda: run.ctl_log.exists() and run.ctl_log.stat().st_size > 200_000, 30, "the controller running")
+        run.ctl.send_signal(signal.SIGTERM)
+        assert run.ctl.wait(timeout=10) == 0
+    finally:
+        run.sim.send_signal(signal.SIGTERM)
+        run.sim.communicate(timeout=30)
+        run.kill()
+    from rtctl.can.codec import Codec
+    codec = Codec.from_dbc()
+    torque_ids = {codec.frame_id(f"TorqueCmd{i}") for i in range(1, 5)}
+    tx = [m for _, m in messages(run.ctl_log, "/can/tx") if m["id"] in torque_ids]
+    last = [codec.decode(m["id"], bytes.fromhex(m["data"]))[2][2] for m in tx[-4:]]
+    assert last == [0.0, 0.0, 0.0, 0.0]
+    import subprocess
+    import sys
+    info = subprocess.run([sys.executable, "-m", "tools.rtctl_log.main", "info", str(run.ctl_log), "--json"],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert info.returncode == 0
+    import json
+    d = json.loads(info.stdout)
+    assert not d.get("truncated", False)
+    events = [m["message"] for _, m in messages(run.ctl_log, "/events")]
+    assert any("stop requested" in e for e in events)
