@@ -96,7 +96,8 @@ class Enhanced:
     tau_pos: float = 1.0          # s, position filter time constant (noisy positions)
     k_vel: float = 1.0            # gain on velocity innovations of state estimates
     k_theta: float = 1.0          # gain on heading innovations of state estimates
-    tau_eps: float = 0.1          # s, disturbance observer time constant
+    tau_eps: float = 0.1          # s, disturbance observer time constant ...
+    eps_delay_factor: float = 1.0  # ... at least this many times the measurement's age
     gyro_k: float = 0.2           # raw mode: gain on yaw-rate innovations per tick
     wheel_k: float = 0.2          # raw mode: gain on wheel-speed vx innovations per tick
     gps_k_pos: float = 0.1        # raw mode: gain on GPS position innovations per fix

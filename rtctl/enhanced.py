@@ -56,6 +56,7 @@ class Predictor:
         self.k_pos = min(1.0, period / e.tau_pos)
         self.k_vel, self.k_theta = e.k_vel, e.k_theta
         self.tau_eps = e.tau_eps
+        self.eps_delay_factor = e.eps_delay_factor
         self.use_observer = e.observer
         self.use_prediction = e.predictor
         self.gps_k_pos, self.gps_k_theta = e.gps_k_pos, e.gps_k_theta
@@ -101,7 +102,7 @@ class Predictor:
             Q[i] += rate[i] * t_m
         self.skid = x[4] + self.d0 * x[5]
 
-    def _observer(self, nu_vx: float, nu_w: float) -> None:
+    def _observer(self, nu_vx: float, nu_w: float, age: float = 0.0) -> None:
         """Integrate the velocity innovations into eps_hat.
 
         The change is not carried back over the delay: the stored history keeps the old
@@ -111,8 +112,11 @@ class Predictor:
         the sign changes of the Coulomb terms (README, "disturbance observer")."""
         if not self.use_observer:
             return
-        self.eps[0] += nu_vx / self.tau_eps
-        self.eps[1] += -self.d0 * nu_w / self.tau_eps
+        # An integrator with the delay in its loop stays well damped only if it is slower than
+        # the delay: the time constant grows with the measurement's age.
+        tau = max(self.tau_eps, self.eps_delay_factor * age)
+        self.eps[0] += nu_vx / tau
+        self.eps[1] += -self.d0 * nu_w / tau
 
     def measure(self, t_m: float, y) -> None:
         """A full state estimate (X, Y, theta, vx, vy, w) measured at t_m."""
@@ -133,7 +137,7 @@ class Predictor:
         # With the velocities reset at every measurement, an innovation is the model's
         # acceleration error times the time since the last one: integrating nu / tau_eps
         # makes eps_hat follow eps with time constant tau_eps whatever the rate.
-        self._observer(nu[3], nu[5])
+        self._observer(nu[3], nu[5], max(0.0, self.t - t_m))
 
     def raw(self, t: float, gyro_w: float, wheel_vx: float, wheel_w: float) -> None:
         """Gyro and wheel speeds, measured now."""

@@ -81,9 +81,8 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
         r_w, t_w = scenario.robot.r, scenario.robot.t
     else:
         sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)
-        if not wire:
-            ctrl.observe(0.0, plant.full_state())  # the first estimate: the robot's initial state
     prev_torque = None
+    zero = [0.0, 0.0, 0.0, 0.0]
     chatter_sq, chatter_n = 0.0, 0
     for k in range(n):
         t = k * T
@@ -97,10 +96,12 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
             m = sensors.update(t, x)
             if m is not None:
                 ctrl.observe(*(wire.estimate(*m) if wire else m))
-        out = ctrl.command(t, t)
-        est = ctrl.state() if raw or scenario.controller.variant == "enhanced" else ctrl.x
+        # Until the first estimate arrives the controller commands zero torque (WAIT_ESTIMATE,
+        # as rtctl run does): with a delayed estimator the robot coasts for the delay.
+        est = ctrl.state()
+        out = ctrl.command(t, t) if est is not None else None
         zx, zy = plant.point_d(d0)
-        ref = out.ref
+        ref = out.ref if out is not None else traj.sample(t)
         e = math.hypot(ref[0] - zx, ref[1] - zy)
         if not e < DIVERGED_M:  # also catches NaN
             diverged = True
@@ -110,7 +111,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
             n_settled += 1
             if e > e_max:
                 e_max = e
-        mt = out.motor_torque
+        mt = out.motor_torque if out is not None else zero
         if not (math.isfinite(mt[0]) and math.isfinite(mt[1])):
             diverged = True
             break
@@ -118,14 +119,14 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
             a = abs(mt[i])
             if a > peak[i]:
                 peak[i] = a
-        sat += out.saturated
+        sat += out is not None and out.saturated
         if t >= settle - 1e-12 and prev_torque is not None:
             for i in (0, 1):  # motors 1 and 2 carry the two side torques
                 d = mt[i] - prev_torque[i]
                 chatter_sq += d * d
             chatter_n += 2
         prev_torque = (mt[0], mt[1])
-        if recorder is not None:
+        if recorder is not None and out is not None:
             recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant)
         if keep_path:
             ts.append(t)

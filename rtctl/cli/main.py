@@ -10,6 +10,7 @@ SUBCOMMANDS = {
     "sim": "Run a scenario in-process (controller and plant on a simulated clock).",
     "demo": "Run the paper scenario and print the summary.",
     "run": "Run the controller as a CAN node (the robot, or HIL against firmware-sim).",
+    "sweep": "Run a scenario over a grid or random sample of overrides in parallel (local pool or Dask).",
 }
 
 

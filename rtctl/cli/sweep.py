@@ -1,0 +1,69 @@
+"""`rtctl sweep SPEC.yaml`: run a scenario over a grid (or random sample) of overrides in parallel.
+
+Writes results.csv, results.json, table.md and heatmaps into --out and prints the markdown table.
+Exit 0 when every point ran (diverged runs are results), 1 when some point failed, 2 on a spec error.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..configio import ConfigError
+from .common import add_scenario_arguments
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("spec", help="sweep spec YAML (e.g. config/sweeps/paper-robustness.yaml)")
+    parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-<name>/)")
+    parser.add_argument("--workers", type=int, default=None, help=f"local worker processes (default: {os.cpu_count()})")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://10.0.0.5:8786")
+    parser.add_argument("--progress", action="store_true", help="progress bar on stderr even if it is not a terminal")
+    parser.add_argument("--no-plots", action="store_true", help="no heatmap PNGs")
+    parser.add_argument("--dry-run", action="store_true", help="list the points' overrides and exit")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary instead of the table")
+    add_scenario_arguments(parser, positional=False)
+
+
+def run(args) -> int:
+    from .. import sweep as sw
+    try:
+        spec = sw.load_sweep(args.spec, args.overrides)
+        pts = sw.points(spec)
+        if args.dry_run:
+            for p in pts:
+                print(p.index, " ".join(f"--set {o}" for o in p.overrides))
+            return 0
+        warnings = sw.preflight(spec)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"error: --workers {args.workers}: expected at least 1", file=sys.stderr)
+        return 2
+    for w in warnings:
+        print(f"warning: {w} (every point)", file=sys.stderr)
+    progress = sw.Progress(len(pts), args.progress or sys.stderr.isatty())
+    t0 = time.perf_counter()
+    try:
+        rows = sw.execute(spec, pts, args.workers, args.scheduler, progress)
+    except ImportError as exc:
+        print(f"error: --scheduler needs dask[distributed] ({exc}); pip install 'rtctl[sweep]'", file=sys.stderr)
+        return 2
+    except OSError as exc:   # scheduler unreachable (distributed raises OSError / TimeoutError)
+        print(f"error: --scheduler {args.scheduler}: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out or f"sweep-{spec.name}")
+    summary = sw.write_outputs(spec, rows, out, time.perf_counter() - t0, plots=not args.no_plots)
+    for r in rows:
+        if r["error"]:
+            print(f"error: point {r['index']}: {r['error']}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary, allow_nan=True))
+    else:
+        print((out / "table.md").read_text(), end="")
+        print(f"\n{summary['points']} points in {summary['wall_s']:.1f} s, {summary['diverged']} diverged, "
+              f"{summary['failed']} failed; results in {out}/", file=sys.stderr)
+    return 1 if summary["failed"] else 0
