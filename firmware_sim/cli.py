@@ -1,0 +1,142 @@
+"""`firmware-sim SCENARIO`: the robot (drives, estimator, plant) as a CAN node.
+
+    firmware-sim paper --mode lockstep --interface udp_multicast \\
+        --channel ff11:7079:7468:6f6e:6465:6d6f:6d63:6173 --set bus.extra.port=43113 --json
+
+The bus is the scenario's ``bus`` section; ``--interface``/``--channel`` override it
+(udp_multicast without a channel uses the host-local group). Exit codes: 0 the run ended
+(complete, signal, or the controller stopped and went quiet), 1 no controller / lock-step
+answers missing, 2 a configuration or bus set-up error. The summary goes to stdout (one JSON
+object with ``--json``), diagnostics to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
+
+
+def scenario_path(name: str) -> Path:
+    p = Path(name)
+    if p.exists() or p.suffix in (".yaml", ".yml"):
+        return p
+    return CONFIG_DIR / "scenarios" / f"{name}.yaml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="firmware-sim", description="Simulated ATRV-2 drives and estimator on CAN")
+    p.add_argument("scenario", help="scenario YAML or a shipped scenario's name (e.g. paper, faults/freeze)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="dotted override, e.g. --set bus.extra.port=43114 (repeatable)")
+    p.add_argument("--interface", help="python-can interface (overrides bus.interface)")
+    p.add_argument("--channel", help="bus channel (overrides bus.channel)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: Sync per tick, wait for the controller (default); realtime: fixed rate")
+    p.add_argument("--log", metavar="TRUTH.mcap", help="MCAP record: truth, CAN rx/tx/rejected, events")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--start-timeout", type=float, default=30.0, metavar="S",
+                   help="give up when no controller answers within S seconds (default 30)")
+    return p
+
+
+def bus_config(scenario, interface: str | None, channel: str | None):
+    from rtctl.can.bus import HOST_LOCAL_GROUP, UDP_MULTICAST, BusConfig
+    b = scenario.bus
+    iface = interface or b.interface
+    chan = channel or (HOST_LOCAL_GROUP if iface == UDP_MULTICAST and iface != b.interface else b.channel)
+    return BusConfig(interface=iface, channel=chan, bitrate=b.bitrate, hop_limit=b.hop_limit,
+                     receive_own_messages=b.receive_own_messages, extra=b.extra)
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
+
+
+def print_summary(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(_clean(summary)), flush=True)
+        return
+    width = max(map(len, summary))
+    for k, v in summary.items():
+        shown = f"{v:.4f}" if isinstance(v, float) else json.dumps(_clean(v)) if isinstance(v, (dict, list)) else v
+        print(f"{k:<{width}}  {shown}")
+    sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from rtctl.can.bus import BusConfigError, make_node
+    from rtctl.can.codec import Codec
+    from rtctl.config import load_scenario
+    from rtctl.configio import ConfigError
+
+    from .node import FirmwareNode, MonotonicPacer, run_lockstep, run_realtime
+
+    def fail(msg: str) -> int:
+        print(f"firmware-sim: error: {msg}", file=sys.stderr)
+        return 2
+
+    try:
+        scenario = load_scenario(scenario_path(args.scenario), args.overrides)
+        cfg = bus_config(scenario, args.interface, args.channel)
+    except (ConfigError, BusConfigError) as exc:
+        return fail(str(exc))
+    for w in scenario.warnings:
+        print(f"firmware-sim: warning: {w}", file=sys.stderr)
+    try:
+        can_node = make_node(cfg, Codec.from_dbc())
+    except Exception as exc:  # python-can raises several types (CanError, OSError, ValueError, ImportError)
+        return fail(f"cannot open bus {cfg.interface} {cfg.channel}: {exc}")
+    stopping = []
+    handler = lambda signum, frame: stopping.append(signum)  # noqa: E731
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    rec = None
+    try:
+        try:
+            node = FirmwareNode(scenario, can_node, mode=args.mode)
+        except ValueError as exc:
+            return fail(str(exc))
+        if args.log:
+            from rtctl.flightlog import run_attachments, run_metadata
+            from rtctl.recorder import Recorder
+            rec = Recorder(args.log, metadata=run_metadata(scenario, "firmware-sim", mode=args.mode),
+                           attachments=run_attachments(scenario, node.terrain.base), threaded=True)
+            node.set_recorder(rec, time.monotonic() if args.mode == "realtime" else 0.0)
+        stop = lambda: bool(stopping)  # noqa: E731
+        t_wall = time.monotonic()
+        if args.mode == "lockstep":
+            ended = run_lockstep(node, stop=stop, start_timeout=args.start_timeout)
+        else:
+            ended = run_realtime(node, MonotonicPacer(), stop=stop, start_timeout=args.start_timeout)
+        wall = time.monotonic() - t_wall
+        summary = node.summary(ended)
+        summary.update(wall_s=round(wall, 3), ticks_per_s=round(node.ticks / wall, 1) if wall > 0 else None)
+        node.log(node.now, "INFO", f"end of run ({ended}): {node.ticks} ticks")
+    finally:
+        if rec is not None:
+            rec.close()
+        can_node.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    if ended in ("lockstep_timeout", "start_timeout"):
+        print(f"firmware-sim: {'no controller answered' if ended == 'start_timeout' else 'the controller stopped answering'}"
+              f" ({ended}) after {node.ticks} ticks", file=sys.stderr)
+    print_summary(summary, args.json)
+    return EXIT[ended]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
