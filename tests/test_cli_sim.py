@@ -25,3 +25,14 @@ def test_sim_bad_override_exits_2_with_message():
     p = rtctl("sim", "paper", "--set", "controller.d0=0.9")
     assert p.returncode == 2
     assert "controller.d0" in p.stderr and "0 < d0 < a" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_demo_runs_the_paper_scenario_over_the_virtual_bus():
+    p = rtctl("demo", "--set", "duration_s=12", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["transport"].startswith("python-can virtual") and out["controller_state"] == "RUNNING"
+    from rtctl.config import load_scenario
+    from rtctl.sim import simulate
+    ref = simulate(load_scenario(SCENARIOS / "paper.yaml", ["duration_s=12"]), wire=True)
+    assert out["rms_error_m"] == ref.rms_error_m   # the bus run is the in-process run, bit for bit

@@ -1,19 +1,36 @@
-"""`rtctl demo`: the paper scenario (section 5), summary printed."""
+"""`rtctl demo`: the paper scenario (section 5) over a CAN bus, controller and simulator in
+lock-step on python-can's in-process ``virtual`` bus; prints the summary."""
 from __future__ import annotations
 
 from .common import CONFIG_DIR, print_summary
 
+KEYS = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
+        "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks")
+
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP flight record")
+    parser.add_argument("--log", metavar="FILE.mcap", help="the controller's flight record")
+    parser.add_argument("--truth", metavar="FILE.mcap", help="the simulator's truth log")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
 
 
 def run(args) -> int:
+    import time
+
     from ..config import load_scenario
-    from .sim import run_sim
-    scenario = load_scenario(CONFIG_DIR / "scenarios" / "paper.yaml", args.overrides)
-    result = run_sim(scenario, args.log)
-    print_summary(result.summary(), args.json, scenario.warnings)
-    return 1 if result.diverged else 0
+    from ..configio import ConfigError
+    from ..embedded import run_embedded
+    try:
+        scenario = load_scenario(CONFIG_DIR / "scenarios" / "paper.yaml", args.overrides)
+    except ConfigError as exc:
+        print(f"error: {exc}")
+        return 2
+    t0 = time.monotonic()
+    ctl, sim = run_embedded(scenario, args.log, args.truth)
+    wall = time.monotonic() - t0
+    summary = {k: sim[k] for k in KEYS if k in sim}
+    summary.update(transport="python-can virtual, lock-step", controller_state=ctl["state"], controller_fault=ctl["fault"],
+                   frames_rejected=sum(ctl["rejected"].values()), wall_s=round(wall, 2))
+    print_summary(summary, args.json, scenario.warnings)
+    return 0 if ctl["fault"] == "NONE" and not sim["diverged"] else 1
