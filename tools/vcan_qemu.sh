@@ -45,7 +45,8 @@
 #   --share DIR        also share host DIR READ-WRITE at the same path inside
 #                      (repeatable); the way to get result files out
 #   --env NAME[=VAL]   pass NAME (with the caller's value, or VAL) to CMD (repeatable)
-#   --accel ACCEL      QEMU accelerator (default tcg; kvm hangs at boot here)
+#   --accel ACCEL      QEMU accelerator (default tcg; kvm hangs at boot here); the CPU model
+#                      is "max" (numpy needs x86-64-v2 or later: qemu64 gives SIGILL)
 #   --verbose, -v      stream kernel boot messages and the init's steps to stderr
 #   --prepare          only install prerequisites and fetch/prepare the kernel
 #   -h, --help         this text
@@ -356,7 +357,7 @@ APPEND="console=ttyS0 panic=-1 $KLOG printk.devkmsg=on mitigations=off tsc=relia
 LOG="$RUNDIR/console.log"
 
 QEMU_ARGS=(
-    -accel "$ACCEL" -m "$MEM" -smp "$SMP"
+    -accel "$ACCEL" -cpu max -m "$MEM" -smp "$SMP"
     -nodefaults -no-user-config -display none -no-reboot
     -chardev "file,id=con0,path=$LOG" -serial chardev:con0
     -chardev stdio,id=out0 -serial chardev:out0
