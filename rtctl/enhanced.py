@@ -213,6 +213,10 @@ class EnhancedController:
     def observe(self, t_m: float, values) -> None:
         self.pred.measure(t_m, values)
 
+    def observer_state(self):
+        """eps_hat of (21), logged with every tick."""
+        return (self.pred.eps[0], self.pred.eps[1]) if self.pred.use_observer else None
+
     def state(self):
         return tuple(self.pred.x) if self.pred.x is not None else None
 

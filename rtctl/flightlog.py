@@ -6,6 +6,7 @@ log file is self-contained: the resolved scenario, versions, host, rate, the DBC
 """
 from __future__ import annotations
 
+import math
 import platform
 import socket
 import sys
@@ -21,14 +22,17 @@ DBC_PATH = Path(__file__).resolve().parent.parent / "config" / "atrv2.dbc"
 NS = 1_000_000_000
 
 
-def tick_tuple(out, tick: int, state: str, lateness, compute, est, age, stab_state) -> tuple:
-    """The rtctl.Tick record of one tick as a flat tuple (recorder.TICK_TUPLE order)."""
+def tick_tuple(out, tick: int, state: str, lateness, compute, est, age, stab_state, observer=None) -> tuple:
+    """The rtctl.Tick record of one tick as a flat tuple (recorder.TICK_TUPLE order);
+    ``observer``: the enhanced variant's eps_hat (a 2-tuple) or None."""
     r = out.ref
+    est = est or (math.nan,) * 6
     return (out.t, tick, state, lateness, compute, r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7],
             est[0], est[1], est[2], est[3], est[4], est[5], age,
             out.e1, out.e2, out.ev1, out.ev2, out.ea1, out.ea2,
             out.xi, out.u1, out.u2, out.v1, out.v2, out.r1, out.r2, stab_state,
-            out.tau_left_raw, out.tau_right_raw, tuple(out.motor_torque), out.saturated, out.anti_windup, out.singular)
+            out.tau_left_raw, out.tau_right_raw, tuple(out.motor_torque), out.saturated, out.anti_windup, out.singular,
+            observer)
 
 
 def run_metadata(scenario, source: str, **extra) -> dict:
@@ -92,11 +96,11 @@ class SimRecorder:
     def event(self, t: float, level: str, text: str) -> None:
         self.rec.put(self.ch_events, int(t * NS), log_message(int(t * NS), level, text, name="rtctl.sim"))
 
-    def tick(self, t, k, out, est, x, stab_state, plant) -> None:
+    def tick(self, t, k, out, est, x, stab_state, plant, observer=None) -> None:
         """One tick: the controller's view (estimate ``est``) and the truth ``x``."""
         t_ns = int(round(t * NS))
         rec = self.rec
-        rec.put(self.ch_tick, t_ns, tick_tuple(out, k, "RUNNING", None, None, est, 0.0, stab_state))
+        rec.put(self.ch_tick, t_ns, tick_tuple(out, k, "RUNNING", None, None, est, 0.0, stab_state, observer))
         zx, zy = plant.point_d(self.d0)
         rec.put(self.ch_truth, t_ns, (t, x[0], x[1], x[2], x[3], x[4], x[5], zx, zy, plant.mu, plant.f_r,
                                       tuple(plant.applied), plant.on_terrain))

@@ -266,7 +266,8 @@ class ControllerNode:
             out.t = now - self.t_run0 if self.t_run0 else 0.0
             out.motor_torque[:] = self.torque
         self.rec.put(self.ch_tick, t_ns, tick_tuple(out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute,
-                                                     self._est_tuple, self.age, self.ctrl.stabilizer_state()))
+                                                     self._est_tuple, self.age, self.ctrl.stabilizer_state(),
+                                                     self.ctrl.observer_state()))
         if self.tick_count % 20 == 0 and self.est is not None:
             e = self.est
             self.rec.put(self.ch_pose, t_ns, pose_message(t_ns, e.x, e.y, e.theta))

@@ -387,7 +387,7 @@ TICK_TUPLE = ("t", "tick", "state", "wake_lateness_s", "compute_s",
               "estimate.X", "estimate.Y", "estimate.theta", "estimate.vx", "estimate.vy", "estimate.w",
               "estimate.age_s", "error.ex", "error.ey", "error.evx", "error.evy", "error.eax", "error.eay",
               "ctrl.xi", "ctrl.u1", "ctrl.u2", "ctrl.v1", "ctrl.v2", "ctrl.r1", "ctrl.r2", "ctrl.stabilizer",
-              "tau_left_raw", "tau_right_raw", "motor_torque", "saturated", "anti_windup", "singular")
+              "tau_left_raw", "tau_right_raw", "motor_torque", "saturated", "anti_windup", "singular", "observer")
 """Field order of the tuple ``encode_tick`` takes (error.pos_norm is computed from ex, ey)."""
 
 
@@ -403,7 +403,8 @@ def encode_tick(s: tuple) -> dict:
             "ctrl": {"xi": s[26], "u1": s[27], "u2": s[28], "v1": s[29], "v2": s[30], "r1": s[31], "r2": s[32],
                      "stabilizer": list(s[33] or ())},
             "tau_left_raw": s[34], "tau_right_raw": s[35], "motor_torque": list(s[36] or (None,) * 4),
-            "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39])}
+            "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39]),
+            **({"observer": {"eps1": s[40][0], "eps2": s[40][1]}} if len(s) > 40 and s[40] is not None else {})}
 
 
 def encode_can(s: tuple) -> dict:

@@ -127,7 +127,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
             chatter_n += 2
         prev_torque = (mt[0], mt[1])
         if recorder is not None and out is not None:
-            recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant)
+            recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant, ctrl.observer_state())
         if keep_path:
             ts.append(t)
             errs.append(e)

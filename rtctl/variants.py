@@ -32,6 +32,9 @@ class PaperController:
     def observe(self, t_m: float, values) -> None:
         self.x = tuple(values)
 
+    def observer_state(self):
+        return None
+
     def state(self):
         return self.x
 

@@ -21,6 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 _ports = itertools.count(44000 + (os.getpid() * 7) % 3000)
 HAS_VCAN = Path("/sys/class/net/vcan0").exists()
+# Inside tools/vcan_qemu.sh everything runs under software emulation, 10-20x slower: the
+# runs there are shortened (the checks are the same).
+EMULATED = os.environ.get("RTCTL_VCAN") == "1"
 
 TRANSPORTS = [
     pytest.param("udp_multicast", id="udp_multicast"),

@@ -13,10 +13,10 @@ from rtctl.config import load_scenario
 from rtctl.sim import simulate
 
 from conftest import ROOT, SCENARIOS
-from hil import TRANSPORTS, Run, messages, wait_for
+from hil import EMULATED, TRANSPORTS, Run, messages, wait_for
 
 pytestmark = pytest.mark.hil
-SHORT = ["duration_s=16", "settle_s=10"]
+SHORT = ["duration_s=4", "settle_s=2"] if EMULATED else ["duration_s=16", "settle_s=10"]
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
@@ -73,21 +73,25 @@ def test_injected_delay_and_noise_reach_the_controller(tmp_path, transport):
     run = Run(tmp_path, "enhanced-delay-noise", transport, sets=["duration_s=6", "settle_s=2"])
     ctl, sim = run.wait()
     ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick") if m["state"] == "RUNNING"]
+    diffs = []
     ages = [m["estimate"]["age_s"] for m in ticks[100:]]
     assert min(ages) == pytest.approx(0.06, abs=1e-6) and max(ages) == pytest.approx(0.06, abs=0.0021)
-    # the controller's raw received estimates carry the simulator's noise: compare the
-    # received EstimateX frames with the truth 60 ms earlier
+    # the controller's raw received estimates carry the simulator's noise: each EstimateX
+    # against the truth at the measurement time of its set (EstimateTime, same Seq)
     from rtctl.can.codec import Codec
     codec = Codec.from_dbc()
-    xid = codec.frame_id("EstimateX")
+    xid, tid = codec.frame_id("EstimateX"), codec.frame_id("EstimateTime")
     truth = {round(m["t"] / 0.002): m["X"] for _, m in messages(run.sim_log, "/sim/truth")}
-    diffs = []
-    for t_ns, m in messages(run.ctl_log, "/can/rx"):
-        if m["id"] == xid:
-            name, _, (seq, x, vx) = codec.decode(xid, bytes.fromhex(m["data"]))
-            k = round(t_ns / 1e9 / 0.002) - 30   # measured 60 ms before it was received
-            if k in truth:
-                diffs.append(x - truth[k])
+    xs, times = {}, {}
+    for _, m in messages(run.ctl_log, "/can/rx"):
+        if m["id"] in (xid, tid):
+            name, _, vals = codec.decode(m["id"], bytes.fromhex(m["data"]))
+            (xs if m["id"] == xid else times)[vals[0]] = vals[1]
+            if vals[0] in xs and vals[0] in times:
+                k = round(times[vals[0]] / 0.002)
+                if k in truth:
+                    diffs.append(xs.pop(vals[0]) - truth[k])
+                times.pop(vals[0])
     assert len(diffs) > 1000
     assert 0.09 < max(abs(d) for d in diffs) <= 0.1 + 1e-3     # uniform in [-0.1, 0.1] m
     assert abs(sum(diffs) / len(diffs)) < 0.01

@@ -1,0 +1,22 @@
+# The controller on the real ATRV-2: SocketCAN can0, the enhanced variant, real-time settings.
+# Start it with deploy/rtctl.service, or by hand: rtctl run robot
+name: robot
+duration_s: 50.0
+settle_s: 10.0
+speed_check: warn
+robot: ../robot/atrv2.yaml
+controller: {include: ../controller/paper.yaml, variant: enhanced}
+trajectory: ../trajectories/paper.yaml
+terrain: ../terrain/reference.yaml   # only for the in-process simulator; the robot has real soil
+initial: {X: 0.0, Y: 0.0, theta_deg: 10.0, vx: 0.0, vy: 0.0, w: 0.0}
+bus: {interface: socketcan, channel: can0, bitrate: 1000000}
+runtime:
+  sched_priority: 80
+  cpu: 1
+  mlockall: true
+  dma_latency: true
+  stale_periods: 50          # 100 ms at 500 Hz without a newer estimate: stop
+  max_age_s: 0.3             # an estimate older than this: stop
+  max_tracking_error_m: 1.0
+  safe_stop: ramp            # a controlled deceleration rather than a torque step
+  ramp_s: 0.5
