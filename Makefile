@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test test-vcan bench venv clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,8 +22,14 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# the SocketCAN tier: a Debian kernel with vcan0 under QEMU (needs root for apt, see README)
+test-vcan: $(STAMP)
+	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
+
 bench: $(STAMP)
 	$(BIN)/python tools/bench_core.py
+	$(BIN)/python tools/bench_hil.py
+	$(BIN)/python tools/bench_recorder.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -37,8 +37,6 @@ first set with Enable=1 the plant is held at its initial state (drives not yet e
 """
 from __future__ import annotations
 
-import ctypes
-import errno
 import math
 import random
 import time
@@ -49,6 +47,7 @@ import can
 from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource,
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
+from rtctl.loop import sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.terrain import make_terrain
 from rtctl.trajectory import make_trajectory
@@ -534,39 +533,18 @@ def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False
     return "complete"
 
 
-class _Timespec(ctypes.Structure):
-    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-
-
 class MonotonicPacer:
     """The real-time loop's clock: CLOCK_MONOTONIC (what ``time.monotonic`` reads on Linux),
-    slept to absolute deadlines with ``clock_nanosleep(TIMER_ABSTIME)`` so that lateness never
-    accumulates; ``time.sleep`` to the deadline where libc has no clock_nanosleep."""
-
-    CLOCK_MONOTONIC, TIMER_ABSTIME = 1, 1
-
-    def __init__(self):
-        try:
-            fn = ctypes.CDLL(None, use_errno=True).clock_nanosleep   # CDLL releases the GIL
-            fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
-            self._sleep = fn
-        except (OSError, AttributeError):
-            self._sleep = None
+    slept to absolute deadlines with rtctl.loop.sleep_until (``clock_nanosleep(TIMER_ABSTIME)``)
+    so that lateness never accumulates."""
 
     @staticmethod
     def now() -> float:
         return time.monotonic()
 
-    def sleep_until(self, deadline: float) -> float:
-        if self._sleep is not None:
-            sec = math.floor(deadline)
-            ts = _Timespec(sec, int((deadline - sec) * 1e9))
-            while self._sleep(self.CLOCK_MONOTONIC, self.TIMER_ABSTIME, ctypes.byref(ts), None) == errno.EINTR:
-                pass
-        else:
-            d = deadline - time.monotonic()
-            if d > 0:
-                time.sleep(d)
+    @staticmethod
+    def sleep_until(deadline: float) -> float:
+        sleep_until(int(deadline * 1e9))
         return time.monotonic()
 
 

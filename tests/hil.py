@@ -25,11 +25,19 @@ HAS_VCAN = Path("/sys/class/net/vcan0").exists()
 # runs there are shortened (the checks are the same).
 EMULATED = os.environ.get("RTCTL_VCAN") == "1"
 
+NO_VCAN = pytest.mark.skipif(not HAS_VCAN, reason="no vcan0 here (needs a SocketCAN kernel; tools/vcan_qemu.sh boots one)")
 TRANSPORTS = [
     pytest.param("udp_multicast", id="udp_multicast"),
+    pytest.param("socketcan", id="vcan0", marks=[pytest.mark.vcan, NO_VCAN]),
+]
+# Long runs (14 s fault scenarios, real-time runs) on vcan0 only natively: under software
+# emulation Python runs ~100 lock-step ticks/s and cannot hold a 500 Hz real-time loop.
+TRANSPORTS_LONG = [
+    pytest.param("udp_multicast", id="udp_multicast"),
     pytest.param("socketcan", id="vcan0", marks=[
-        pytest.mark.vcan,
-        pytest.mark.skipif(not HAS_VCAN, reason="no vcan0 here (needs a SocketCAN kernel; tools/vcan_qemu.sh boots one)")]),
+        pytest.mark.vcan, NO_VCAN,
+        pytest.mark.skipif(EMULATED, reason="too long or real-time: under QEMU's software emulation; "
+                                            "runs on a native vcan0 (pytest -m vcan)")]),
 ]
 
 

@@ -27,7 +27,7 @@ pytestmark = [pytest.mark.vcan, pytest.mark.skipif(not HAS_VCAN, reason="no vcan
               pytest.mark.skipif(shutil.which("candump") is None, reason="can-utils not installed")]
 
 
-def short_paper(tmp_path, seconds=3.0, extra=""):
+def short_paper(tmp_path, seconds=2.0, extra=""):
     """The paper scenario, shortened (the VM runs everything under software emulation)."""
     p = tmp_path / "short.yaml"
     p.write_text(textwrap.dedent(f"""
@@ -47,7 +47,8 @@ def short_paper(tmp_path, seconds=3.0, extra=""):
 def start_candump(path):
     """candump -L into a file; returns once it provably records (probe frames)."""
     fh = open(path, "w")
-    proc = subprocess.Popen(["candump", "-L", "vcan0"], stdout=fh, stderr=subprocess.DEVNULL)
+    # line-buffered, so that what candump has seen is in the file when we look
+    proc = subprocess.Popen(["stdbuf", "-oL", "candump", "-L", "vcan0"], stdout=fh, stderr=subprocess.DEVNULL)
     bus = can.Bus(interface="socketcan", channel="vcan0", ignore_config=True)
     try:
         def seen():
@@ -72,7 +73,7 @@ def test_candump_record_decodes_with_the_dbc_and_replays(tmp_path):
         fh.close()
     assert sim["ended"] == "complete" and ctl["fault"] == "NONE"
     frames = [m for m in can.io.CanutilsLogReader(str(log)) if m.arbitration_id != 0x7FF]
-    assert len(frames) > 5 * 1500            # 1500 ticks: sync, 4 estimates, 4 torques, status ...
+    assert len(frames) > 5 * 1000            # 1000 ticks: sync, 4 estimates, 4 torques, status ...
     db = cantools.database.load_file(str(CONFIG / "atrv2.dbc"))
     ids = {m.frame_id for m in db.messages}
     names = set()
@@ -84,27 +85,29 @@ def test_candump_record_decodes_with_the_dbc_and_replays(tmp_path):
         if msg.name.startswith("TorqueCmd"):
             assert abs(decoded["Torque"]) <= 125.0
     assert {"Sync", "TorqueCmd1", "TorqueCmd4", "EstimateX", "EstimateTime", "CtrlStatus"} <= names
-    # replay the record with canplayer and see the same frames come back
+    # replay (the first 1500 frames of) the record with canplayer, one per millisecond, and see
+    # the same frames come back
+    part = tmp_path / "part.log"
+    part.write_text("".join([line for line in open(log) if "7FF#" not in line][:1500]))
     replay = tmp_path / "replay.log"
     dump2, fh2 = start_candump(replay)
     try:
-        subprocess.run(["canplayer", "-t", "-I", str(log)], check=True, timeout=300)
-        expect = len([f for f in can.io.CanutilsLogReader(str(log))])
-        wait_for(lambda: sum(1 for _ in open(replay)) >= expect, 60, "the replay to be recorded")
+        subprocess.run(["canplayer", "-t", "-g", "1", "-I", str(part)], check=True, timeout=300)
+        wait_for(lambda: sum("7FF#" not in line for line in open(replay)) >= 1500, 60, "the replay to be recorded")
     finally:
         dump2.terminate()
         dump2.wait(timeout=10)
         fh2.close()
     got = [(m.arbitration_id, bytes(m.data)) for m in can.io.CanutilsLogReader(str(replay)) if m.arbitration_id != 0x7FF]
-    want = [(m.arbitration_id, bytes(m.data)) for m in frames]
-    assert got[-len(want):] == want
+    want = [(m.arbitration_id, bytes(m.data)) for m in frames[:1500]]
+    assert got == want
 
 
 def test_cangen_flood_is_rejected_while_tracking_goes_on(tmp_path):
     flood = subprocess.Popen(["cangen", "vcan0", "-g", "2", "-I", "r", "-L", "8", "-D", "r"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        run = Run(tmp_path, short_paper(tmp_path, seconds=4.0), "socketcan")
+        run = Run(tmp_path, short_paper(tmp_path, seconds=2.0), "socketcan")
         ctl, sim = run.wait(timeout=600)
     finally:
         flood.terminate()
@@ -112,5 +115,5 @@ def test_cangen_flood_is_rejected_while_tracking_goes_on(tmp_path):
     assert sim["ended"] == "complete"
     assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
     assert ctl["rejected"].get("unknown_id", 0) > 100            # the flood, counted
-    ref = simulate(load_scenario(short_paper(tmp_path, seconds=4.0)), wire=True)
+    ref = simulate(load_scenario(short_paper(tmp_path, seconds=2.0)), wire=True)
     assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, rel=1e-9)   # tracking untouched

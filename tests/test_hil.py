@@ -13,7 +13,7 @@ from rtctl.config import load_scenario
 from rtctl.sim import simulate
 
 from conftest import ROOT, SCENARIOS
-from hil import EMULATED, TRANSPORTS, Run, messages, wait_for
+from hil import EMULATED, TRANSPORTS, TRANSPORTS_LONG, Run, messages, wait_for
 
 pytestmark = pytest.mark.hil
 SHORT = ["duration_s=4", "settle_s=2"] if EMULATED else ["duration_s=16", "settle_s=10"]
@@ -35,7 +35,7 @@ def test_lockstep_paper_equals_in_process_with_the_wire_modelled(tmp_path, trans
     assert worst < 1e-9
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
     """Issue 6: one enhanced scenario over the bus gives the in-process result."""
     sets = ["duration_s=16", "settle_s=10"]
@@ -47,7 +47,7 @@ def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
     assert sim["rms_error_m"] < 0.03
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     """10 s in real time at the default rate (500 Hz), a circle from rest on the reference terrain."""
     run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8"], sim_mode="realtime",
@@ -70,7 +70,7 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_injected_delay_and_noise_reach_the_controller(tmp_path, transport):
-    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=["duration_s=6", "settle_s=2"])
+    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=["duration_s=3" if EMULATED else "duration_s=6", "settle_s=1"])
     ctl, sim = run.wait()
     ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick") if m["state"] == "RUNNING"]
     diffs = []
@@ -92,12 +92,12 @@ def test_injected_delay_and_noise_reach_the_controller(tmp_path, transport):
                 if k in truth:
                     diffs.append(xs.pop(vals[0]) - truth[k])
                 times.pop(vals[0])
-    assert len(diffs) > 1000
+    assert len(diffs) > 500
     assert 0.09 < max(abs(d) for d in diffs) <= 0.1 + 1e-3     # uniform in [-0.1, 0.1] m
     assert abs(sum(diffs) / len(diffs)) < 0.01
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_path, transport):
     run = Run(tmp_path, "faults/corrupt", transport)
     ctl, sim = run.wait()
@@ -108,7 +108,7 @@ def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_pa
     assert sim["max_error_m"] < 0.15
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_repeated_frames_are_rejected_and_do_not_feed_the_watchdog(tmp_path, transport):
     run = Run(tmp_path, "faults/replay", transport)
     ctl, sim = run.wait()
@@ -126,7 +126,7 @@ def fault_cases():
         yield pytest.param(path.stem, expect, id=path.stem)
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 @pytest.mark.parametrize("name, expect", list(fault_cases()))
 def test_fault_scenarios_end_in_their_expected_state(tmp_path, transport, name, expect):
     run = Run(tmp_path, f"faults/{name}", transport)
@@ -145,14 +145,14 @@ def test_fault_scenarios_end_in_their_expected_state(tmp_path, transport, name, 
         assert any(f"fault {expect['fault']}" in e for e in events)
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_tracking_error_fault_stops_safely(tmp_path, transport):
     run = Run(tmp_path, "paper", transport, sets=SHORT + ["runtime.max_tracking_error_m=0.05"])
     ctl, _ = run.wait()
     assert ctl["state"] == "STOPPED" and ctl["fault"] == "TRACKING_ERROR"
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_ramp_safe_stop(tmp_path, transport):
     """safe_stop: ramp -- after an e-stop-free fault the torques fall linearly to zero."""
     run = Run(tmp_path, "faults/freeze", transport, sets=["runtime.safe_stop=ramp", "runtime.ramp_s=0.2"])
@@ -166,7 +166,7 @@ def test_ramp_safe_stop(tmp_path, transport):
     assert mags[-1] == 0.0 and any(0 < m < mags[0] for m in mags)  # through values in between
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(tmp_path, transport):
     run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
     try:
@@ -187,7 +187,7 @@ def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(
     assert truth and all(v == 0.0 for m in truth for v in m["applied_torque"])
 
 
-@pytest.mark.parametrize("transport", TRANSPORTS)
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, transport):
     run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
     try:

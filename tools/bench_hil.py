@@ -1,0 +1,71 @@
+"""Benchmark of the CAN path, printed side by side in one run:
+
+1. encode + decode of all frames of one tick, our codec against cantools (tools/bench_codec.py);
+2. lock-step HIL throughput over udp_multicast at 1 kHz, `rtctl run --sync` against
+   `firmware-sim --mode lockstep` as two processes, as a real-time factor (no logs: the
+   throughput of the loop itself), and the same with both flight records on;
+3. inside `rtctl run`: from the arrival of the tick's last frame (the Sync, after the estimate
+   set) to the last command frame sent -- validation, the law, the codec, five sends -- p50 and
+   p99, from the controller's own log of that run.
+
+Run: .venv/bin/python tools/bench_hil.py [--seconds 10]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
+BIN = Path(sys.executable).parent
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))]
+
+
+def lockstep(seconds: float, port: int, logs: Path | None):
+    sets = ["--set", "controller.rate_hz=1000", "--set", f"duration_s={seconds}", "--set", "settle_s=1",
+            "--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}"]
+    ctl_log = ["--log", str(logs / "ctl.mcap")] if logs else ["--no-log"]
+    sim_log = ["--log", str(logs / "sim.mcap")] if logs else []
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.run([str(BIN / "firmware-sim"), "paper", *sets, "--mode", "lockstep", *sim_log, "--json"],
+                         capture_output=True, text=True, timeout=600)
+    ctl.communicate(timeout=60)
+    summary = json.loads(sim.stdout.strip().splitlines()[-1])
+    return summary
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    args = ap.parse_args(argv)
+    print("== codec: one tick's frames (encode 4 torque + status, decode 4 estimate + drive status)")
+    subprocess.run([sys.executable, str(ROOT / "tools" / "bench_codec.py"), "--reps", "20000"], check=True)
+    port = 45000 + os.getpid() % 1000
+    plain = lockstep(args.seconds, port, None)
+    tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-hil-"))
+    logged = lockstep(args.seconds, port + 1, tmp)
+    print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes")
+    for name, s in (("no logs", plain), ("both flight records on", logged)):
+        print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
+              f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")
+    from tools.rtctl_log.reader import open_log
+    comp = [json.loads(bytes(d))["compute_s"] * 1e6 for _, _, d in open_log(str(tmp / "ctl.mcap")).messages(["/rtctl/tick"])]
+    comp = [c for c in comp if c is not None][100:]
+    print(f"\n== inside rtctl run: Sync arrival (estimate set complete) -> last command frame sent")
+    print(f"   p50 {pct(comp, 50):.0f} us   p99 {pct(comp, 99):.0f} us   max {max(comp):.0f} us   ({len(comp)} ticks)")
+
+
+if __name__ == "__main__":
+    main()
