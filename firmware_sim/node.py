@@ -44,7 +44,7 @@ from typing import Callable
 
 import can
 
-from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource,
+from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource,
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.loop import sleep_until
@@ -54,7 +54,7 @@ from rtctl.trajectory import make_trajectory
 
 from .events import EventSchedule, PatchedTerrain, describe
 from .plant import make_plant
-from .sensors import EstimateStream
+from .sensors import EstimateStream, RawSensors
 
 NS = 1_000_000_000
 DIVERGED_M = 5.0            # as rtctl.sim: a D error beyond this marks the run as diverged
@@ -92,6 +92,11 @@ class FirmwareNode:
         self.initial_state = self.plant.full_state()
         self.traj = make_trajectory(scenario.trajectory)
         self.sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, self.T)
+        # sensors.mode: raw -- GPS fixes, gyro and wheel speeds instead of state estimates
+        self.raw = RawSensors(scenario.sensors, scenario.robot.r, scenario.robot.t, scenario.sensors.seed) \
+            if scenario.sensors.mode == "raw" else None
+        self.sensor_seq = 0
+        self.gps_hacc = min(2.55, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
         self.rng = random.Random(f"corrupt-{scenario.sensors.seed}")   # which frames get a flipped bit
         self.limit = scenario.robot.motor_torque_limit
@@ -310,10 +315,35 @@ class FirmwareNode:
                     self._rejected(self.now, fid, False, data, self.validator.last_reason)
                 else:   # cannot happen with an alive counter; kept so a bug shows in the log
                     self._accept(r[0], r[1], fid, data, self.now)
-        m = self.sensors.update(t, self.plant.full_state())
-        if m is not None:
-            self._publish(m[0] + self.bus_offset, m[1])
+        if self.raw is not None:
+            self._publish_raw(t)
+        else:
+            m = self.sensors.update(t, self.plant.full_state())
+            if m is not None:
+                self._publish(m[0] + self.bus_offset, m[1])
         self._send_status()
+
+    def _publish_raw(self, t: float) -> None:
+        """Raw sensors: a GPS fix when one is due (FixTime on the bus clock), and every tick the
+        gyro yaw rate and the four wheel speeds (left wheels 1, 4; right wheels 2, 3)."""
+        fix, gyro, (wl, wr) = self.raw.update(t, self.plant.full_state())
+        f = self.tx.frame
+        try:
+            frames = []
+            if fix is not None:
+                t_fix, X, Y, seq = fix
+                frames += [f("GpsPosition", (seq, X, Y)),
+                           f("GpsFixInfo", (seq, (t_fix + self.bus_offset) % TIME_WRAP, 5, self.gps_hacc))]
+            self.sensor_seq = (self.sensor_seq + 1) % 4096
+            q = self.sensor_seq
+            frames += [f("GyroYawRate", (q, gyro)), f("WheelSpeedsFront", (q, wl, wr)), f("WheelSpeedsRear", (q, wr, wl))]
+        except ValueError as exc:   # a diverged plant: not encodable
+            self.encode_errors += 1
+            if self.encode_errors == 1:
+                self.log(self.now, "ERROR", f"raw sensors not encodable, not sent: {exc}")
+            return
+        if self._send(frames):
+            self.estimate_sets += 1
 
     def _event(self, what: str, e) -> None:
         start = what == "start"

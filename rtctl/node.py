@@ -50,7 +50,9 @@ class ControllerNode:
         self.sc, self.codec, self.bus = scenario, codec, bus
         self.rt = scenario.runtime
         self.T = scenario.controller.period
-        self.ctrl = make_controller(scenario)
+        init = scenario.initial
+        # from raw sensors the fusion starts from the known initial pose (GPS has no heading at rest)
+        self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
         self.tx = Transmitter(codec)
         self.validator = FrameValidator(codec)
         self.echo = echo_filter
@@ -60,6 +62,13 @@ class ControllerNode:
         self.estop_id = codec.frame_id("EStop")
         self.sync_id = codec.frame_id("Sync")
         self.drive_id = codec.frame_id("DriveStatus")
+        # sensors.mode: raw -- the controller fuses GPS, gyro and wheel speeds itself
+        self.raw = scenario.sensors.mode == "raw"
+        self.raw_ids = {codec.frame_id(n): n for n in ("GpsPosition", "GpsFixInfo", "GyroYawRate",
+                                                        "WheelSpeedsFront", "WheelSpeedsRear")}
+        self.gps_parts: dict = {}
+        self.wheel_parts: dict = {}
+        self.wheel_r, self.track_t = scenario.robot.r, scenario.robot.t
         self.state = INIT
         self.fault = FaultCode.NONE
         self.tick_count = 0
@@ -69,6 +78,7 @@ class ControllerNode:
         self.estop = False
         self.stop_requested = False
         self.est = None               # the estimate in use (codec Estimate)
+        self.raw_time = None          # raw mode: time of the newest gyro/wheel sample
         self.est_new_tick = 0         # tick at which a newer estimate last arrived
         self.invalid_window: list[float] = []   # times of rejected estimate frames (last second)
         self.t_run0 = 0.0
@@ -165,6 +175,9 @@ class ControllerNode:
                 self.est_new_tick = self.tick_count
                 # the measurement time in the loop's time base (the Time signal wraps)
                 self.ctrl.observe(now - _age(now, e.time), (e.x, e.y, e.theta, e.vx, e.vy, e.w))
+        elif cid in self.raw_ids:
+            if self.raw:
+                self._raw_frame(self.raw_ids[cid], values, now)
         elif cid == self.sync_id:
             self.last_sync_tick = values[0]
             return values[0]
@@ -182,6 +195,35 @@ class ControllerNode:
                 self._trip(now, FaultCode.DRIVE_FAULT, f"drives report fault {d.fault}")
         return None
 
+    def _raw_frame(self, name: str, values: tuple, now: float) -> None:
+        """Join the frames of one GPS fix (FixSeq) and of one gyro + wheels sample (SensorSeq)."""
+        pred = self.ctrl.pred
+        if name in ("GpsPosition", "GpsFixInfo"):
+            parts = self.gps_parts.setdefault(values[0], {})
+            parts[name] = values
+            if len(parts) == 2:
+                del self.gps_parts[values[0]]
+                _, X, Y = parts["GpsPosition"]
+                t_fix = parts["GpsFixInfo"][1]
+                pred.gps(now - _age(now, t_fix), X, Y)
+            if len(self.gps_parts) > 4:
+                self.gps_parts.pop(next(iter(self.gps_parts)))
+            return
+        parts = self.wheel_parts.setdefault(values[0], {})
+        parts[name] = values
+        if len(parts) == 3:
+            del self.wheel_parts[values[0]]
+            gyro = parts["GyroYawRate"][1]
+            _, w1, w2 = parts["WheelSpeedsFront"]
+            _, w3, w4 = parts["WheelSpeedsRear"]
+            left, right = 0.5 * (w1 + w4), 0.5 * (w2 + w3)
+            r = self.wheel_r
+            pred.raw(now, gyro, r * (left + right) / 2, r * (right - left) / (2 * self.track_t))
+            self.est_new_tick = self.tick_count    # a fresh sample: the raw-mode "estimate"
+            self.raw_time = now
+        if len(self.wheel_parts) > 4:
+            self.wheel_parts.pop(next(iter(self.wheel_parts)))
+
     # -- tick
     def tick(self, now: float, sync_tick: int | None = None) -> None:
         """One control period at time ``now``. Sends the four torque frames and CtrlStatus."""
@@ -190,8 +232,12 @@ class ControllerNode:
             self._set_state(now, WAIT_ESTIMATE)
             st = WAIT_ESTIMATE
         est = self.est
-        fresh = est is not None and self.tick_count - self.est_new_tick <= rt.stale_periods
-        self.age = _age(now, est.time) if est is not None else math.nan
+        if self.raw:   # freshness of the gyro/wheel samples; the fusion holds the state
+            fresh = self.raw_time is not None and self.tick_count - self.est_new_tick <= rt.stale_periods
+            self.age = now - self.raw_time if self.raw_time is not None else math.nan
+        else:
+            fresh = est is not None and self.tick_count - self.est_new_tick <= rt.stale_periods
+            self.age = _age(now, est.time) if est is not None else math.nan
         if self.stop_requested and st in (WAIT_ESTIMATE, RUNNING):
             self._trip(now, FaultCode.NONE, "stop requested (signal)")
             st = self.state
@@ -268,10 +314,10 @@ class ControllerNode:
         self.rec.put(self.ch_tick, t_ns, tick_tuple(out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute,
                                                      self._est_tuple, self.age, self.ctrl.stabilizer_state(),
                                                      self.ctrl.observer_state()))
-        if self.tick_count % 20 == 0 and self.est is not None:
-            e = self.est
-            self.rec.put(self.ch_pose, t_ns, pose_message(t_ns, e.x, e.y, e.theta))
-            self.rec.put(self.ch_tf, t_ns, transform_message(t_ns, e.x, e.y, e.theta))
+        if self.tick_count % 20 == 0 and self._est_tuple is not None and self.state == RUNNING:
+            X, Y, th = self._est_tuple[:3]
+            self.rec.put(self.ch_pose, t_ns, pose_message(t_ns, X, Y, th))
+            self.rec.put(self.ch_tf, t_ns, transform_message(t_ns, X, Y, th))
 
     def stats(self) -> dict:
         return {"ticks": self.tick_count, "state": STATE_NAMES[self.state], "fault": FaultCode(self.fault).name,

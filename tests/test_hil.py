@@ -214,3 +214,17 @@ def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, t
     assert not d.get("truncated", False)
     events = [m["message"] for _, m in messages(run.ctl_log, "/events")]
     assert any("stop requested" in e for e in events)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
+def test_raw_sensors_over_the_bus(tmp_path, transport):
+    """Issue 6: firmware-sim publishes GPS fixes, gyro and wheel speeds; the controller fuses
+    them. The wire quantizes them (1 mm, 1e-5 rad/s, 1e-3 rad/s), so the result is close to,
+    not equal to, the in-process one."""
+    sets = ["duration_s=20", "settle_s=10"]
+    run = Run(tmp_path, "enhanced-raw", transport, sets=sets)
+    ctl, sim = run.wait()
+    assert sim["ended"] == "complete" and ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
+    ref = simulate(load_scenario(SCENARIOS / "enhanced-raw.yaml", sets))
+    assert sim["rms_error_m"] <= 0.05
+    assert abs(sim["rms_error_m"] - ref.rms_error_m) < 0.01
