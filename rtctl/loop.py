@@ -166,22 +166,26 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
-                 exit_on_stop: bool = False) -> dict:
+                 exit_on_stop: bool = False, start_timeout_s: float = 120.0) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
-    whatever other traffic there is."""
+    whatever other traffic there is; the first Sync may take ``start_timeout_s``."""
     recv = bus.recv
     ticks = 0
     stop_seen = False
     last_sync = time.monotonic()
+    wait = start_timeout_s
     while True:
-        msg = recv(timeout_s)
-        if msg is None or time.monotonic() - last_sync > timeout_s:
+        msg = recv(wait)
+        if msg is None or time.monotonic() - last_sync > wait:
+            break
+        if should_stop() and ticks == 0:
             break
         now_guess = (node.last_sync_tick or 0) * period_s
         k = node.receive(msg, now_guess)
         if k is None:
             continue
         last_sync = time.monotonic()
+        wait = timeout_s
         now = k * period_s
         if not stop_seen and should_stop():
             node.request_stop()
