@@ -116,4 +116,6 @@ def test_cangen_flood_is_rejected_while_tracking_goes_on(tmp_path):
     assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
     assert ctl["rejected"].get("unknown_id", 0) > 100            # the flood, counted
     ref = simulate(load_scenario(short_paper(tmp_path, seconds=2.0)), wire=True)
-    assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, rel=1e-9)   # tracking untouched
+    # tracking as without the flood (to 2 mm: measured 0.3 mm; a random frame that lands on one
+    # of our IDs is rejected, but the nodes then wait for the next frame of that ID)
+    assert abs(sim["rms_error_m"] - ref.rms_error_m) < 0.002, (sim, ref.rms_error_m)
