@@ -15,6 +15,7 @@ Lock-step: one tick per Sync frame; the node's time is Sync.Tick x period, the s
 """
 from __future__ import annotations
 
+import array
 import ctypes
 import ctypes.util
 import gc
@@ -174,6 +175,7 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     stop_seen = False
     last_sync = time.monotonic()
     wait = start_timeout_s
+    round_trip = array.array("d", bytes(8 * 200_000))   # us, Sync arrival -> last frame sent
     while True:
         msg = recv(wait)
         if msg is None or time.monotonic() - last_sync > wait:
@@ -192,8 +194,13 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             stop_seen = True
         t0 = time.perf_counter_ns()
         node.tick(now, sync_tick=k)
-        node.record(now, None, (time.perf_counter_ns() - t0) / NS)
+        dt = time.perf_counter_ns() - t0
+        node.record(now, None, dt / NS)
+        if ticks < len(round_trip):
+            round_trip[ticks] = dt / 1000.0
         ticks += 1
         if node.stopped and (stop_seen or exit_on_stop):
             break
-    return {"overruns": 0, "sync_ticks": ticks}
+    rt = sorted(round_trip[:min(ticks, len(round_trip))])
+    q = (lambda p: rt[min(len(rt) - 1, int(p * len(rt)))]) if rt else (lambda p: None)
+    return {"overruns": 0, "sync_ticks": ticks, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}

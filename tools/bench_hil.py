@@ -41,8 +41,9 @@ def lockstep(seconds: float, port: int, logs: Path | None):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim = subprocess.run([str(BIN / "firmware-sim"), "paper", *sets, "--mode", "lockstep", *sim_log, "--json"],
                          capture_output=True, text=True, timeout=600)
-    ctl.communicate(timeout=60)
+    out, _ = ctl.communicate(timeout=60)
     summary = json.loads(sim.stdout.strip().splitlines()[-1])
+    summary["controller"] = json.loads(out.strip().splitlines()[-1])
     return summary
 
 
@@ -60,11 +61,10 @@ def main(argv=None):
     for name, s in (("no logs", plain), ("both flight records on", logged)):
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
               f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")
-    from tools.rtctl_log.reader import open_log
-    comp = [json.loads(bytes(d))["compute_s"] * 1e6 for _, _, d in open_log(str(tmp / "ctl.mcap")).messages(["/rtctl/tick"])]
-    comp = [c for c in comp if c is not None][100:]
-    print(f"\n== inside rtctl run: Sync arrival (estimate set complete) -> last command frame sent")
-    print(f"   p50 {pct(comp, 50):.0f} us   p99 {pct(comp, 99):.0f} us   max {max(comp):.0f} us   ({len(comp)} ticks)")
+    print("\n== inside rtctl run: Sync arrival (estimate set complete) -> last command frame sent")
+    for name, s in (("no logs", plain), ("both flight records on", logged)):
+        r = s["controller"]["round_trip_us"]
+        print(f"{name:>24}: p50 {r['p50']:.0f} us   p99 {r['p99']:.0f} us   max {r['max']:.0f} us")
 
 
 if __name__ == "__main__":
