@@ -59,13 +59,11 @@ def rss_kb(pid: int) -> int:
 def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_every: float = 0.0):
     common = ["--set", f"controller.rate_hz={rate_hz}", "--set", "bus.interface=udp_multicast",
               "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}",
-              "--set", f"duration_s={seconds + 15}", "--set", "settle_s=10", "--set", "trajectory.kind=circle",
-              "--set", "trajectory.center=[25, 25]", "--set", "trajectory.radius=5", "--set", "trajectory.speed=1.0",
-              "--set", "trajectory.phase=-1.5707963", "--set", "initial.X=24.82", "--set", "initial.Y=20",
-              "--set", "initial.theta_deg=0", "--set", "initial.vx=0", "--set", "initial.vy=0", "--set", "initial.w=0"]
-    sim = subprocess.Popen([str(BIN / "firmware-sim"), "paper", "--mode", "realtime", *common, "--json"],
+              "--set", f"duration_s={seconds + 15}", "--set", "settle_s=10"]
+    # the 5 m circle at 1 m/s from rest (config/scenarios/circle.yaml): a trajectory without an end
+    sim = subprocess.Popen([str(BIN / "firmware-sim"), "circle", "--mode", "realtime", *common, "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *common, "--priority", "80", "--mlockall",
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "circle", *common, "--priority", "80", "--mlockall",
                             "--dma-latency", "--duration", str(seconds), "--log", str(log), "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rss = []
@@ -86,7 +84,7 @@ def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_eve
     late, comp = [], []
     from tools.rtctl_log.reader import open_log
     for _, _, data in open_log(str(log)).messages(["/rtctl/tick"]):
-        msg = json.loads(data)
+        msg = json.loads(bytes(data))
         if msg.get("wake_lateness_s") is not None:
             late.append(msg["wake_lateness_s"] * 1e6)
             comp.append(msg["compute_s"] * 1e6)
