@@ -56,10 +56,10 @@ def rss_kb(pid: int) -> int:
     return 0
 
 
-def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_every: float = 0.0):
+def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_every: float = 0.0, extra=()):
     common = ["--set", f"controller.rate_hz={rate_hz}", "--set", "bus.interface=udp_multicast",
               "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}",
-              "--set", f"duration_s={seconds + 15}", "--set", "settle_s=10"]
+              "--set", f"duration_s={seconds + 15}", "--set", "settle_s=10", *extra]
     # the 5 m circle at 1 m/s from rest (config/scenarios/circle.yaml): a trajectory without an end
     sim = subprocess.Popen([str(BIN / "firmware-sim"), "circle", "--mode", "realtime", *common, "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
