@@ -1,0 +1,111 @@
+"""The controller node's state machine, driven in-process on a virtual bus with an explicit clock."""
+import itertools
+
+import can
+import pytest
+
+from rtctl.can.codec import Codec, ControllerState, CtrlStatus, Estimate, FaultCode, Transmitter
+from rtctl.config import load_scenario
+from rtctl.node import ControllerNode
+
+from conftest import SCENARIOS
+
+_chan = itertools.count()
+CODEC = Codec.from_dbc()
+
+
+class Bench:
+    """A node and a fake estimator on one virtual bus; ticks at k * T."""
+
+    def __init__(self, *overrides):
+        self.sc = load_scenario(SCENARIOS / "circle.yaml", list(overrides))
+        ch = f"test-node-{next(_chan)}"
+        self.peer = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+        self.bus = can.Bus(interface="virtual", channel=ch, ignore_config=True)
+        self.node = ControllerNode(self.sc, CODEC, self.bus)
+        self.tx = Transmitter(CODEC)
+        self.T = self.sc.controller.period
+        self.k = 0
+        self.seq = 0
+
+    def send(self, frames):
+        for cid, data in frames:
+            self.peer.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+
+    def estimate(self, x=(24.82, 20.0, 0.0, 0.0, 0.0, 0.0)):
+        self.seq += 1
+        self.send(self.tx.estimate_frames(Estimate(self.seq, self.k * self.T, *x)))
+
+    def tick(self):
+        now = self.k * self.T
+        msg = self.bus.recv(0.0)
+        while msg is not None:
+            self.node.receive(msg, now)
+            msg = self.bus.recv(0.0)
+        self.node.tick(now)
+        self.k += 1
+        status = None
+        msg = self.peer.recv(0.0)
+        while msg is not None:
+            if msg.arbitration_id == CODEC.frame_id("CtrlStatus"):
+                status = CtrlStatus(*CODEC.decode(msg.arbitration_id, msg.data)[2])
+            msg = self.peer.recv(0.0)
+        return status
+
+
+def test_waits_for_an_estimate_then_runs():
+    b = Bench()
+    s = b.tick()
+    assert s.state == ControllerState.WAIT_ESTIMATE
+    b.estimate()
+    assert b.tick().state == ControllerState.RUNNING
+
+
+def test_singularity_fault_when_the_robot_cannot_move_while_the_reference_does():
+    """The estimate keeps saying 'at rest' while the circle's reference moves at 1 m/s."""
+    b = Bench("runtime.singular_s=0.5", "runtime.max_tracking_error_m=100")
+    for _ in range(int(2.0 / b.T)):
+        b.estimate()
+        s = b.tick()
+    assert s.state == ControllerState.STOPPED and s.fault == FaultCode.SINGULARITY
+
+
+def test_stale_estimate_fault_and_rearm():
+    b = Bench("runtime.stale_periods=10")
+    b.estimate()
+    b.tick()
+    for _ in range(12):
+        s = b.tick()
+    assert s.state == ControllerState.STOPPED and s.fault == FaultCode.ESTIMATE_TIMEOUT
+    b.node.rearm(b.k * b.T)
+    assert b.tick().state == ControllerState.WAIT_ESTIMATE
+    b.estimate()
+    s = b.tick()
+    assert s.state == ControllerState.RUNNING and s.fault == FaultCode.NONE
+
+
+def test_estop_latches_and_cannot_be_rearmed():
+    b = Bench()
+    b.estimate()
+    b.tick()
+    b.send([b.tx.frame("EStop", (3, int(FaultCode.OPERATOR), 0))])
+    assert b.tick().state == ControllerState.STOPPED
+    b.node.rearm(b.k * b.T)
+    s = b.tick()
+    assert s.state == ControllerState.STOPPED and s.fault == FaultCode.ESTOP
+
+
+@pytest.mark.parametrize("ramp", [False, True])
+def test_stop_request_is_a_safe_stop(ramp):
+    b = Bench(*(["runtime.safe_stop=ramp", "runtime.ramp_s=0.1"] if ramp else []))
+    for _ in range(50):
+        b.estimate()
+        b.tick()
+    b.node.request_stop()
+    states = []
+    for _ in range(int(0.2 / b.T)):
+        b.estimate()
+        states.append(b.tick().state)
+    assert states[0] == (ControllerState.FAULT if ramp else ControllerState.STOPPED)
+    assert states[-1] == ControllerState.STOPPED
+    assert b.node.torque == (0.0, 0.0, 0.0, 0.0) and b.node.fault == FaultCode.NONE
