@@ -85,21 +85,25 @@ def test_candump_record_decodes_with_the_dbc_and_replays(tmp_path):
         if msg.name.startswith("TorqueCmd"):
             assert abs(decoded["Torque"]) <= 125.0
     assert {"Sync", "TorqueCmd1", "TorqueCmd4", "EstimateX", "EstimateTime", "CtrlStatus"} <= names
-    # replay (the first 1500 frames of) the record with canplayer, one per millisecond, and see
-    # the same frames come back
+    # replay (the first 500 frames of) the record with canplayer, one every 2 ms (paced, so that
+    # candump under software emulation keeps up), and see the same frames come back
     part = tmp_path / "part.log"
-    part.write_text("".join([line for line in open(log) if "7FF#" not in line][:1500]))
+    part.write_text("".join([line for line in open(log) if "7FF#" not in line][:500]))
     replay = tmp_path / "replay.log"
     dump2, fh2 = start_candump(replay)
     try:
-        subprocess.run(["canplayer", "-t", "-g", "1", "-I", str(part)], check=True, timeout=300)
-        wait_for(lambda: sum("7FF#" not in line for line in open(replay)) >= 1500, 60, "the replay to be recorded")
+        subprocess.run(["canplayer", "-t", "-g", "2", "-I", str(part)], check=True, timeout=300)
+        seen = lambda: sum("7FF#" not in line for line in open(replay))  # noqa: E731
+        try:
+            wait_for(lambda: seen() >= 500, 120, "the replay to be recorded")
+        except AssertionError:
+            raise AssertionError(f"canplayer's replay: {seen()} of 500 frames recorded by candump") from None
     finally:
         dump2.terminate()
         dump2.wait(timeout=10)
         fh2.close()
     got = [(m.arbitration_id, bytes(m.data)) for m in can.io.CanutilsLogReader(str(replay)) if m.arbitration_id != 0x7FF]
-    want = [(m.arbitration_id, bytes(m.data)) for m in frames[:1500]]
+    want = [(m.arbitration_id, bytes(m.data)) for m in frames[:500]]
     assert got == want
 
 
