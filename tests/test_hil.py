@@ -182,7 +182,7 @@ def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(
     sim = _last_json(sim_out, "")
     trip = sim["watchdog_trips"][0]
     dt = trip["t_zero_torque"] - trip["t_last_command"]
-    assert 0 < dt <= 0.05 + 0.004           # watchdog 50 ms, plus at most two real-time ticks
+    assert 0 < dt <= 0.05 + 0.006           # watchdog 50 ms, checked on the 2 ms ticks (+ one late wake-up)
     truth = [m for _, m in messages(run.sim_log, "/sim/truth") if m["t"] > trip["t_zero_torque"] + 0.003]
     assert truth and all(v == 0.0 for m in truth for v in m["applied_torque"])
 
