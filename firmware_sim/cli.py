@@ -47,12 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def bus_config(scenario, interface: str | None, channel: str | None):
-    from rtctl.can.bus import HOST_LOCAL_GROUP, UDP_MULTICAST, BusConfig
-    b = scenario.bus
-    iface = interface or b.interface
-    chan = channel or (HOST_LOCAL_GROUP if iface == UDP_MULTICAST and iface != b.interface else b.channel)
-    return BusConfig(interface=iface, channel=chan, bitrate=b.bitrate, hop_limit=b.hop_limit,
-                     receive_own_messages=b.receive_own_messages, extra=b.extra)
+    from rtctl.can.bus import scenario_bus_config
+    return scenario_bus_config(scenario.bus, interface, channel)
 
 
 def _clean(v):

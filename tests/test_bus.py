@@ -219,3 +219,17 @@ def test_can_node_skips_and_counts_rejects(codec):
     finally:
         node.shutdown()
         raw.shutdown()
+
+
+def test_cli_interface_switch_to_udp_multicast_takes_the_host_local_group():
+    """`rtctl run --interface udp_multicast` on a robot scenario (socketcan can0) must not try
+    'can0' as a multicast group; both CLIs build their bus through scenario_bus_config."""
+    from rtctl.can.bus import HOST_LOCAL_GROUP, scenario_bus_config
+    from rtctl.config import Bus
+    robot = Bus()
+    assert scenario_bus_config(robot).channel == "can0"
+    cfg = scenario_bus_config(robot, "udp_multicast")
+    assert (cfg.interface, cfg.channel, cfg.hop_limit) == ("udp_multicast", HOST_LOCAL_GROUP, 0)
+    assert scenario_bus_config(robot, "udp_multicast", "ff11::1234").channel == "ff11::1234"
+    with pytest.raises(ValueError, match="ff11"):
+        scenario_bus_config(robot, "udp_multicast", "ff15::1")

@@ -226,3 +226,15 @@ class CanNode:
 def make_node(cfg: BusConfig, codec: Codec, max_delta: int = 2) -> CanNode:
     """``make_bus`` plus a :class:`CanNode`; the echo filter is on for udp_multicast."""
     return CanNode(make_bus(cfg), codec, echo_filter=cfg.interface == UDP_MULTICAST, max_delta=max_delta)
+
+
+def scenario_bus_config(bus, interface: str | None = None, channel: str | None = None) -> BusConfig:
+    """BusConfig from a scenario's ``bus`` section with the CLI's ``--interface``/``--channel``.
+
+    Switching to udp_multicast on the command line without a channel takes the host-local
+    group (the robot's ``can0`` is no multicast group). Used by `rtctl run` and `firmware-sim`.
+    """
+    iface = interface or bus.interface
+    chan = channel or (HOST_LOCAL_GROUP if iface == UDP_MULTICAST and iface != bus.interface else bus.channel)
+    return BusConfig(interface=iface, channel=chan, bitrate=bus.bitrate, hop_limit=bus.hop_limit,
+                     receive_own_messages=bus.receive_own_messages, extra=bus.extra)

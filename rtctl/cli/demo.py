@@ -16,6 +16,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    import sys
     import time
 
     from ..config import load_scenario
@@ -24,7 +25,7 @@ def run(args) -> int:
     try:
         scenario = load_scenario(CONFIG_DIR / "scenarios" / "paper.yaml", args.overrides)
     except ConfigError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
     ctl, sim = run_embedded(scenario, args.log, args.truth)

@@ -50,23 +50,22 @@ class Signals:
         return r
 
 
-def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop=False, signals=None):
+def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop=False, signals=None,
+             interface=None, channel=None):
     """Plain function behind the command; returns the statistics dict."""
-    from ..can.bus import BusConfig, EchoFilter, UDP_MULTICAST, make_bus
+    from ..can.bus import EchoFilter, UDP_MULTICAST, make_bus, scenario_bus_config
     from ..can.codec import Codec
     from ..flightlog import run_attachments, run_metadata
     from ..loop import RealtimeSettings, run_fixed_rate, run_lockstep
     from ..node import ControllerNode
     from ..recorder import Recorder
 
-    b = scenario.bus
-    bus_cfg = BusConfig(interface=b.interface, channel=b.channel, bitrate=b.bitrate, hop_limit=b.hop_limit,
-                        receive_own_messages=b.receive_own_messages, extra=b.extra)
+    bus_cfg = scenario_bus_config(scenario.bus, interface, channel)
     codec = Codec.from_dbc()
     bus = make_bus(bus_cfg)
     rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
                    attachments=run_attachments(scenario)) if log_path else None
-    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if b.interface == UDP_MULTICAST else None,
+    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if bus_cfg.interface == UDP_MULTICAST else None,
                           recorder=rec, sync=sync)
     rt = RealtimeSettings(scenario.runtime)
     signals = signals or Signals()
@@ -98,16 +97,14 @@ def run(args) -> int:
     scenario = load(args)
     if scenario is None:
         return 2
-    bus = scenario.bus
-    if args.interface or args.channel:
-        bus = replace(bus, interface=args.interface or bus.interface, channel=args.channel or bus.channel)
     rt = scenario.runtime
     rt = replace(rt, **{k: v for k, v in (("sched_priority", args.priority), ("cpu", args.cpu),
                                           ("mlockall", args.mlockall), ("dma_latency", args.dma_latency)) if v is not None})
-    scenario = replace(scenario, bus=bus, runtime=rt)
+    scenario = replace(scenario, runtime=rt)
     log_path = None if args.no_log else (args.log or time.strftime("rtctl-run-%Y%m%d-%H%M%S.mcap"))
     try:
-        stats = run_node(scenario, sync=args.sync, duration=args.duration, log_path=log_path, exit_on_stop=args.exit_on_stop)
+        stats = run_node(scenario, sync=args.sync, duration=args.duration, log_path=log_path, exit_on_stop=args.exit_on_stop,
+                         interface=args.interface, channel=args.channel)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
