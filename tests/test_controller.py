@@ -136,12 +136,18 @@ def test_discrete_loop_is_stable_and_settles_at_the_continuous_rate():
     stab = RobustStabilizer(g, T)
     z, zd, zdd = 0.1, 0.0, 0.0
     peak_late = 0.0
+    peak_mid = 0.0
     for k in range(int(40 / T)):
         y, _ = stab.step(g.kv * (-zd) + g.kp * (-z), 0.0)
         r = y
         z, zd, zdd = z + T * zd + T * T / 2 * zdd + T ** 3 / 6 * r, zd + T * zdd + T * T / 2 * r, zdd + T * r
         if k * T > 30:
             peak_late = max(peak_late, abs(z))
+        elif k * T > 10:
+            peak_mid = max(peak_mid, abs(z))
+    # the envelope decays over 20 s by exp(-0.706 * 20), within the slowest pole's +-0.1
+    decay = peak_late / peak_mid
+    assert math.exp(-0.806 * 20) < decay < math.exp(-0.606 * 20)
     assert peak_late < 0.1 * math.exp(-0.6 * 30) * 50  # decayed by orders of magnitude
     assert peak_late > 0.1 * math.exp(-0.8 * 40) / 50  # and not faster than the slowest pole allows
 

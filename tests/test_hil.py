@@ -33,6 +33,9 @@ def test_lockstep_paper_equals_in_process_with_the_wire_modelled(tmp_path, trans
     assert len(truth) == len(ref.path)
     worst = max(math.hypot(m["zx"] - p[0], m["zy"] - p[1]) for (_, m), p in zip(truth, ref.path))
     assert worst < 1e-9
+    # and within 5 mm of the unquantized in-process run (measured 0.7 mm over 16 s)
+    plain = simulate(load_scenario(SCENARIOS / "paper.yaml", SHORT), keep_path=True)
+    assert max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(ref.path, plain.path)) < 0.005
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)

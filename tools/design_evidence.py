@@ -2,12 +2,15 @@
 
 1. eta2 source (yaw rate or lateral velocity) x terrain compensation velocities (measured or
    constrained), on the paper scenario (reference terrain) and on constant exact soil;
-2. the loop rate sweep that chose the default rate.
+2. the loop rate sweep that chose the default rate;
+3. what the CAN codec's quantization does: `rtctl sim --wire` (= a lock-step bus run) against
+   the unquantized run, RMS and the largest distance between the two paths of D over 16 s.
 
 Run: .venv/bin/python tools/design_evidence.py
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from rtctl.config import load_scenario
@@ -36,6 +39,14 @@ def main():
     for rate in (100, 200, 500, 1000, 2000):
         sc = load_scenario(SC / "paper.yaml", [f"controller.rate_hz={rate}"])
         print(f"| {rate} | {row(simulate(sc))} |")
+    print()
+    print("| scenario (16 s) | RMS plain (cm) | RMS wire (cm) | max path difference (mm) |")
+    print("|---|---|---|---|")
+    for name in ("paper-constant", "paper"):
+        sc = load_scenario(SC / f"{name}.yaml", ["duration_s=16"])
+        plain, wire = simulate(sc, keep_path=True), simulate(sc, keep_path=True, wire=True)
+        diff = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(plain.path, wire.path))
+        print(f"| {name} | {plain.rms_error_m * 100:.2f} | {wire.rms_error_m * 100:.2f} | {diff * 1000:.1f} |")
 
 
 if __name__ == "__main__":
