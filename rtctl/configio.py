@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import types
-import typing
 from pathlib import Path
 from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
@@ -228,5 +227,3 @@ def apply_override(tree: dict, assignment: str, sources: Sources) -> None:
     node[parts[-1]] = value
     sources.set(key, f"--set {assignment}")
 
-
-T = typing.TypeVar("T")

@@ -47,9 +47,6 @@ class ControlOutput:
         self.motor_torque = [0.0, 0.0, 0.0, 0.0]
         self.saturated = self.anti_windup = self.singular = False
 
-    def pos_error(self) -> float:
-        return math.hypot(self.e1, self.e2)
-
 
 class TrackingController:
     def __init__(self, robot: Robot, cfg: ControllerConfig, trajectory, xi0: float = 0.0):
@@ -141,22 +138,3 @@ class TrackingController:
         out.tau_left, out.tau_right = 2.0 * ml_s, 2.0 * mr_s
         out.saturated, out.anti_windup, out.singular = saturated, anti_windup, singular
         return out
-
-
-def matrix_form_torques(robot: Robot, d0: float, th: float, eta1: float, eta2: float, u1: float, u2: float,
-                        R_x: float, F_y: float, M_r: float):
-    """tau = (S^T E)^-1 (S^T M S u + S^T M S' eta + S^T c), with E's corrected third row
-    (-t/r, t/r). A slow, literal reference for tests of the explicit law (12)."""
-    import numpy as np
-
-    c, s = math.cos(th), math.sin(th)
-    r, t = robot.r, robot.t
-    M = np.diag([robot.m, robot.m, robot.I])
-    S = np.array([[c, -s], [s, c], [0.0, -1.0 / d0]])
-    thd = -eta2 / d0
-    Sd = thd * np.array([[-s, -c], [c, -s], [0.0, 0.0]])
-    E = np.array([[c / r, c / r], [s / r, s / r], [-t / r, t / r]])
-    cvec = np.array([R_x * c - F_y * s, R_x * s + F_y * c, M_r])
-    eta = np.array([eta1, eta2])
-    rhs = S.T @ M @ S @ np.array([u1, u2]) + S.T @ M @ Sd @ eta + S.T @ cvec
-    return np.linalg.solve(S.T @ E, rhs)

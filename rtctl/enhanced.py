@@ -66,9 +66,6 @@ class Predictor:
         self.hist = collections.deque(maxlen=max(4, int(history_s / period) + 2))  # (t, x, D, P, Q)
         self.reset()
 
-    def initialized(self) -> bool:
-        return self.x is not None
-
     def reset(self) -> None:
         self.x = None                 # X, Y, theta, vx, vy, w at self.t
         self.t = 0.0
@@ -198,10 +195,6 @@ class EnhancedController:
         self.pred = Predictor(cfg, cfg.period)
         self.robot, self.cfg = robot, cfg
         self.m, self.I, self.r, self.tw, self.d0 = robot.m, robot.I, robot.r, robot.t, cfg.d0
-
-    @property
-    def xi(self):
-        return self.law.xi
 
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)

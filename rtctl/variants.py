@@ -20,7 +20,6 @@ class PaperController:
     def __init__(self, robot, cfg, trajectory, xi0: float = 0.0):
         self.law = TrackingController(robot, cfg, trajectory, xi0)
         self.x = None
-        self.disturbance = self.law.disturbance
 
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)
