@@ -17,13 +17,17 @@ from hil import EMULATED, TRANSPORTS, TRANSPORTS_LONG, Run, messages, wait_for
 
 pytestmark = pytest.mark.hil
 SHORT = ["duration_s=4", "settle_s=2"] if EMULATED else ["duration_s=16", "settle_s=10"]
+# Lock-step equality needs every tick answered: a tick that times out (a hiccup of the emulated
+# VM can exceed the default 1 s) is stepped with the previous torques and the runs part.
+NO_TIMEOUT = ["firmware.lockstep_timeout_s=30"]
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_lockstep_paper_equals_in_process_with_the_wire_modelled(tmp_path, transport):
-    run = Run(tmp_path, "paper", transport, sets=SHORT)
+    run = Run(tmp_path, "paper", transport, sets=SHORT + NO_TIMEOUT)
     ctl, sim = run.wait()
     assert run.sim_rc == 0 and sim["ended"] == "complete", run.sim_err[-2000:]
+    assert sim["lockstep_timeouts"] == 0
     assert ctl["fault"] == "NONE" and ctl["rejected"] == {}
     ref = simulate(load_scenario(SCENARIOS / "paper.yaml", SHORT), wire=True, keep_path=True)
     # exactly the in-process numbers once the codec's quantization is modelled
@@ -42,9 +46,9 @@ def test_lockstep_paper_equals_in_process_with_the_wire_modelled(tmp_path, trans
 def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
     """Issue 6: one enhanced scenario over the bus gives the in-process result."""
     sets = ["duration_s=16", "settle_s=10"]
-    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=sets)
+    run = Run(tmp_path, "enhanced-delay-noise", transport, sets=sets + NO_TIMEOUT)
     ctl, sim = run.wait()
-    assert sim["ended"] == "complete" and ctl["fault"] == "NONE"
+    assert sim["ended"] == "complete" and ctl["fault"] == "NONE" and sim["lockstep_timeouts"] == 0
     ref = simulate(load_scenario(SCENARIOS / "enhanced-delay-noise.yaml", sets), wire=True)
     assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, rel=1e-9)
     assert sim["rms_error_m"] < 0.03
