@@ -169,9 +169,14 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
                  exit_on_stop: bool = False, start_timeout_s: float = 120.0) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
-    whatever other traffic there is; the first Sync may take ``start_timeout_s``."""
+    whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
+    tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
+    tick can still be busy when the repeat arrives) is counted, not run: a second step of the
+    same tick would integrate the dynamic extension twice."""
     recv = bus.recv
     ticks = 0
+    last_k = -1
+    sync_repeats = 0
     stop_seen = False
     last_sync = time.monotonic()
     wait = start_timeout_s
@@ -186,6 +191,10 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         k = node.receive(msg, now_guess)
         if k is None:
             continue
+        if k <= last_k:
+            sync_repeats += 1
+            continue
+        last_k = k
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s
@@ -203,4 +212,4 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             break
     rt = sorted(round_trip[:min(ticks, len(round_trip))])
     q = (lambda p: rt[min(len(rt) - 1, int(p * len(rt)))]) if rt else (lambda p: None)
-    return {"overruns": 0, "sync_ticks": ticks, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}
+    return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}

@@ -109,3 +109,22 @@ def test_stop_request_is_a_safe_stop(ramp):
     assert states[0] == (ControllerState.FAULT if ramp else ControllerState.STOPPED)
     assert states[-1] == ControllerState.STOPPED
     assert b.node.torque == (0.0, 0.0, 0.0, 0.0) and b.node.fault == FaultCode.NONE
+
+
+def test_lockstep_runs_a_repeated_sync_once():
+    """firmware-sim repeats Sync 0 until someone answers; a slow first tick can still be busy
+    when the repeat arrives. Stepping tick 0 twice would integrate the dynamic extension twice."""
+    from rtctl.loop import run_lockstep
+    b = Bench()
+    b.estimate()
+    for k in (0, 0, 1, 1, 2):
+        b.send([b.tx.frame("Sync", (k, b.T))])
+    stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0)
+    assert stats["sync_ticks"] == 3 and stats["sync_repeats"] == 2
+    ticks = []
+    msg = b.peer.recv(0.0)
+    while msg is not None:
+        if msg.arbitration_id == CODEC.frame_id("CtrlStatus"):
+            ticks.append(CtrlStatus(*CODEC.decode(msg.arbitration_id, msg.data)[2]).tick)
+        msg = b.peer.recv(0.0)
+    assert ticks == [0, 1, 2]
