@@ -14,10 +14,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
 from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # before numpy loads; see rtctl/cli/main.py
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}

@@ -105,9 +105,12 @@ class RealtimeSettings:
 
 
 def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us: int = 0,
-                   should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False) -> dict:
+                   should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False,
+                   on_slack=None) -> dict:
     """Tick ``node`` every period until the duration ends, or the node has stopped after a
-    stop request (or after a fault, with ``exit_on_stop``)."""
+    stop request (or after a fault, with ``exit_on_stop``). ``on_slack(wake_ns)`` is called at
+    the end of each tick with the next wake-up (the recorder's ``slack_until``: its writer
+    then works between ticks, never inside one)."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
     recv = bus.recv
@@ -153,6 +156,8 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 next_deadline += missed * period
             elif next_deadline - done > period // 2:
                 gc.collect(0)           # slack time: collect the young generation only
+            if on_slack is not None:
+                on_slack(next_deadline - spin)
             if node.stopped:
                 if stop_seen or exit_on_stop:
                     break

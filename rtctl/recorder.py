@@ -18,8 +18,13 @@ Why it is built this way:
   (JSON has no NaN); the rtctl schemas allow null for every float.
 * The writer shares the GIL with the tick: it works in batches of at most 64 records
   (about 0.1-0.4 ms) and sleeps in between, builds no per-message indexes (pure Python, ~1 ms a
-  chunk) and compresses with the GIL released. A real-time process may also lower
-  ``sys.setswitchinterval`` to bound how long any thread can keep the tick waiting.
+  chunk) and compresses with the GIL released.
+* Slack-time writing: a fixed-rate loop calls ``slack_until(wake_ns)`` after each tick. From
+  the first call the writer works only in that window (until ``guard_us`` before the loop's next
+  wake-up) and waits on an event otherwise. Without it, the writer wakes during a tick, takes
+  the GIL whenever the tick makes a syscall (each CAN frame is one) and keeps it for its whole
+  batch: that was most of the tick's p99 compute time and wake lateness at 1 kHz. If no window
+  opens for ``idle_s`` (50 ms; the loop ended or stalled) the writer writes anyway, so nothing piles up.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -134,7 +139,8 @@ class Recorder:
     def __init__(self, path, *, profile: str = "rtctl", metadata: dict | None = None,
                  attachments: Iterable[tuple[str, str, bytes]] = (), queue_size: int = 65536,
                  flush_interval_s: float = 0.25, threaded: bool = True, t0_ns: int | None = None,
-                 stats_interval_s: float = 1.0, chunk_size: int = 4 << 20):
+                 stats_interval_s: float = 1.0, chunk_size: int = 4 << 20, guard_us: float = 100.0,
+                 idle_s: float = 0.05):
         self.path = str(path)
         self._file = open(self.path, "wb")
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
@@ -168,11 +174,20 @@ class Recorder:
         self._closed = False
         self._stats_ch = self.register("/rtctl/stats")
         self._threaded = threaded
+        self._slack = threading.Event()     # set by slack_until: a window to write in is open
+        self._slack_end = None              # None: not paced by a loop; else CLOCK_MONOTONIC ns
+        self._guard = int(guard_us * 1000)
+        self._idle = float(idle_s)          # no window for this long: write anyway
         atexit.register(self.close)   # a forgotten close still leaves a complete file
         if threaded:
             self._stop = False
-            self._thread = threading.Thread(target=self._run, name="rtctl-recorder", daemon=True)
-            self._thread.start()
+            # a small stack: with mlockall every byte of the default 8 MB would be resident
+            old = threading.stack_size(1 << 20)
+            try:
+                self._thread = threading.Thread(target=self._run, name="rtctl-recorder", daemon=True)
+                self._thread.start()
+            finally:
+                threading.stack_size(old)
         else:
             self.put = self._put_sync  # type: ignore[method-assign]
 
@@ -261,30 +276,50 @@ class Recorder:
         self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
         self._next_flush = time.monotonic() + self._flush_every
 
+    def slack_until(self, wake_ns: int) -> None:
+        """The tick is done and the loop wakes next at ``wake_ns`` (CLOCK_MONOTONIC): the
+        writer may work until ``guard_us`` before it. The first call turns on slack-time writing."""
+        self._slack_end = wake_ns - self._guard
+        self._slack.set()
+
     def _run(self) -> None:
         """Writer thread: drain in small batches so that the GIL is never held long, sleep
-        briefly when idle, flush on time. Survives I/O errors (counted, records lost)."""
+        briefly when idle (or wait for the loop's slack window), flush on time. Survives I/O
+        errors (counted, records lost)."""
         q, popleft, write = self._q, self._q.popleft, self._write
+        slack, clock = self._slack, time.monotonic_ns
         batch = 64
         while True:
+            end = self._slack_end
+            if end is not None:         # paced by the loop: wait for its window
+                if slack.wait(self._idle):
+                    slack.clear()
+                    end = self._slack_end
+                else:
+                    end = clock() + 50_000_000
             n = len(q)
             if n > self.queue_peak:
                 self.queue_peak = n
             try:
                 if n:
                     with self._lock:
-                        for _ in range(min(n, batch)):
-                            write(*popleft())
+                        if end is None:
+                            for _ in range(min(n, batch)):
+                                write(*popleft())
+                        else:
+                            while q and clock() < end:
+                                write(*popleft())
                 elif self._stop:
                     break
-                if time.monotonic() >= self._next_flush:
+                if time.monotonic() >= self._next_flush and (end is None or clock() < end):
                     with self._lock:
                         self._flush()
             except Exception as e:  # e.g. disk full: keep draining (and losing) rather than block
                 self.write_errors += 1
                 self.last_error = f"{type(e).__name__}: {e}"
                 self._next_flush = time.monotonic() + self._flush_every
-            time.sleep(0.0002 if n > batch else 0.002)
+            if end is None:
+                time.sleep(0.0002 if n > batch else 0.002)
 
     def close(self) -> None:
         """Drain the queue, write the final ``/rtctl/stats`` record, summary and index."""
@@ -293,6 +328,8 @@ class Recorder:
         atexit.unregister(self.close)
         if self._threaded:
             self._stop = True
+            self._slack_end = None      # drain at full speed: the loop has ended
+            self._slack.set()
             self._thread.join()
         self._closed = True
         self._qmax = 0  # later puts are refused and counted

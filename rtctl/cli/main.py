@@ -3,7 +3,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+# Before numpy loads: one OpenBLAS thread. The small matrices here gain nothing from threads,
+# and each extra OpenBLAS thread costs a 32 MB buffer (resident under mlockall) and a thread
+# that may spin on the core the other node needs.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 # subcommand -> module under rtctl.cli; each module has add_arguments(parser) and run(args) -> int
 SUBCOMMANDS = {

@@ -76,7 +76,8 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
-                                        should_rearm=signals.take_rearm)
+                                        should_rearm=signals.take_rearm,
+                                        on_slack=rec.slack_until if rec is not None else None)
     finally:
         rt.close()
         if rec is not None:
