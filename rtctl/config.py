@@ -398,6 +398,7 @@ class Runtime:
     mlockall: bool = False
     dma_latency: bool = False        # hold /dev/cpu_dma_latency at 0 while running
     spin_us: int = 0                 # sleep to this many us before the deadline, then spin
+    rx_in_slack: bool = True         # a thread takes frames off the bus between ticks (the tick validates them)
 
     def check(self) -> None:
         positive(self, "stale_periods", "max_age_s", "invalid_limit", "max_tracking_error_m", "ramp_s", "singular_s")

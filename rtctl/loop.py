@@ -8,6 +8,12 @@ future, no catch-up bursts (as ros2_control). Per tick it records wake lateness 
 time. The garbage collector is frozen after start-up and disabled; the young generation is
 collected only in slack time, when the tick ended with more than half a period to spare.
 
+Receiving in slack time (``runtime.rx_in_slack``): python-can's recv is most of a tick's cost
+(on udp_multicast a select, a recvmsg, a msgpack decode and a Message per frame, and every own
+frame comes back), so a thread (SlackReceiver) takes frames off the bus between ticks, only
+inside the window the loop opens after each tick, and the tick validates what it collected.
+The thread never runs inside a tick: outside its window it waits on an event, not the GIL.
+
 Real-time settings (SCHED_FIFO, CPU affinity, mlockall, /dev/cpu_dma_latency) are applied
 on request, each with a clear warning where the system refuses.
 
@@ -20,8 +26,10 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import collections
 import struct
 import sys
+import threading
 import time
 
 CLOCK_MONOTONIC = 1
@@ -104,18 +112,86 @@ class RealtimeSettings:
             self._dma = None
 
 
+class SlackReceiver:
+    """Takes frames off ``bus`` in the windows ``open_window(wake_ns)`` opens (from now until
+    ``guard_us`` before the loop's next wake-up); ``drain(receive, now)`` in the tick hands
+    ``receive`` every frame collected, then what is still queued on the bus, in arrival order."""
+
+    def __init__(self, bus, guard_us: float = 100.0):
+        self._recv = bus.recv
+        self._guard = int(guard_us * 1000)
+        self._frames: collections.deque = collections.deque()
+        self._lock = threading.Lock()       # held by whoever reads the bus: the order stays the bus's
+        self._window = threading.Event()
+        self._end = 0
+        self._stop = False
+        self.in_slack = 0                   # frames taken off the bus between ticks
+        self.in_tick = 0                    # frames the tick still had to read itself
+        self.errors = 0
+        old = threading.stack_size(256 << 10)   # resident under mlockall: keep it small
+        try:
+            self._thread = threading.Thread(target=self._run, name="rtctl-rx", daemon=True)
+            self._thread.start()
+        finally:
+            threading.stack_size(old)
+
+    def open_window(self, wake_ns: int) -> None:
+        self._end = wake_ns - self._guard
+        self._window.set()
+
+    def _run(self) -> None:
+        recv, frames, lock, window, clock = self._recv, self._frames, self._lock, self._window, time.monotonic_ns
+        while not self._stop:
+            if not window.wait(0.1):
+                continue
+            window.clear()
+            end = self._end
+            while not self._stop:
+                left = end - clock()
+                if left <= 0:
+                    break
+                with lock:
+                    try:
+                        msg = recv(left / NS)
+                    except Exception:   # the tick's own recv sees the same bus error and reports it
+                        self.errors += 1
+                        break
+                    if msg is not None:
+                        frames.append(msg)
+                        self.in_slack += 1
+
+    def drain(self, receive, now: float) -> None:
+        with self._lock:
+            frames = self._frames
+            while frames:
+                receive(frames.popleft(), now)
+            recv = self._recv
+            msg = recv(0.0)
+            while msg is not None:
+                self.in_tick += 1
+                receive(msg, now)
+                msg = recv(0.0)
+
+    def close(self) -> None:
+        self._stop = True
+        self._window.set()
+        self._thread.join(1.0)
+
+
 def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us: int = 0,
                    should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False,
-                   on_slack=None) -> dict:
+                   on_slack=None, rx_in_slack: bool = False) -> dict:
     """Tick ``node`` every period until the duration ends, or the node has stopped after a
     stop request (or after a fault, with ``exit_on_stop``). ``on_slack(wake_ns)`` is called at
     the end of each tick with the next wake-up (the recorder's ``slack_until``: its writer
-    then works between ticks, never inside one)."""
+    then works between ticks, never inside one). ``rx_in_slack``: frames are taken off the bus
+    between ticks by a SlackReceiver."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
     recv = bus.recv
     receive = node.receive
     spin = spin_us * 1000
+    rx = SlackReceiver(bus) if rx_in_slack else None
     gc.collect()
     gc.freeze()       # everything alive now is never scanned again
     gc.disable()      # and no collection can start inside a tick
@@ -138,10 +214,13 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
             if late > lateness_max:
                 lateness_max = late
             now = wake / NS
-            msg = recv(0.0)
-            while msg is not None:      # drain everything that arrived since the last tick
-                receive(msg, now)
+            if rx is not None:
+                rx.drain(receive, now)
+            else:
                 msg = recv(0.0)
+                while msg is not None:  # drain everything that arrived since the last tick
+                    receive(msg, now)
+                    msg = recv(0.0)
             if not stop_seen and should_stop():
                 node.request_stop()
                 stop_seen = True
@@ -158,6 +237,8 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 gc.collect(0)           # slack time: collect the young generation only
             if on_slack is not None:
                 on_slack(next_deadline - spin)
+            if rx is not None:
+                rx.open_window(next_deadline - spin)
             if node.stopped:
                 if stop_seen or exit_on_stop:
                     break
@@ -168,7 +249,12 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     finally:
         gc.enable()
         gc.unfreeze()
-    return {"overruns": overruns, "lateness_max_s": lateness_max / NS}
+        if rx is not None:
+            rx.close()
+    stats = {"overruns": overruns, "lateness_max_s": lateness_max / NS}
+    if rx is not None:
+        stats["rx_frames"] = {"in_slack": rx.in_slack, "in_tick": rx.in_tick}
+    return stats
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,

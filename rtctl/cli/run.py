@@ -77,7 +77,8 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
                                         should_rearm=signals.take_rearm,
-                                        on_slack=rec.slack_until if rec is not None else None)
+                                        on_slack=rec.slack_until if rec is not None else None,
+                                        rx_in_slack=scenario.runtime.rx_in_slack)
     finally:
         rt.close()
         if rec is not None:
