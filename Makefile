@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python tools/bench_core.py
 	$(BIN)/python tools/bench_hil.py
 	$(BIN)/python tools/bench_recorder.py
+	$(BIN)/python tools/bench_transport.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

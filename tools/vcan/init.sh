@@ -104,6 +104,9 @@ done || fail "mounting a read-write share failed"
 
 # --- networking: loopback and vcan0 --------------------------------------------
 ip link set lo up
+# interface-local IPv6 multicast on lo, so that python-can's udp_multicast works in the VM too
+# (tools/bench_transport.py compares it with socketcan in one run); the VM has no other NIC
+ip -6 route add multicast ff11::/16 dev lo table local 2>/dev/null
 ip link add dev vcan0 type vcan || fail "ip link add vcan0 type vcan failed"
 ip link set vcan0 up || fail "ip link set vcan0 up failed"
 # 1000-frame transmit queue: a burst from a test must not hit ENOBUFS as early

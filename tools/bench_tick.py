@@ -1,0 +1,137 @@
+"""Where a tick of `rtctl run` spends its time: our code against python-can's transport.
+
+Runs the controller in this process (the same ``run_node`` as ``rtctl run``, 1 kHz, SCHED_FIFO
+80, mlockall and cpu_dma_latency when allowed) against ``firmware-sim --mode realtime`` over
+udp_multicast on an interface-local ff11: group, and times every python-can ``send``/``recv``
+call made by the loop's thread inside a tick (the receiver thread's calls between ticks are not
+in a tick and not counted). Per tick: compute (what the flight record's ``compute_s`` holds),
+the transport's share of it, and the rest: our code (validation, set assembly, the law, the
+codec, the recorder hand-off). Prints p50/p90/p99 of each.
+
+    sudo .venv/bin/python tools/bench_tick.py [--seconds 20] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import can  # noqa: E402
+
+from rtctl.config import load_scenario  # noqa: E402
+
+GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6175"
+BIN = Path(sys.executable).parent
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))] if xs else float("nan")
+
+
+class TransportTimer:
+    """Wraps BusABC.send/recv (class level, so the bus the node opens is covered) and adds the
+    time of the calls made by one thread to ``acc`` (ns)."""
+
+    def __init__(self, thread_id: int):
+        self.thread_id = thread_id
+        self.acc = 0
+        clock, me = time.perf_counter_ns, self
+        orig_send, orig_recv = can.BusABC.send, can.BusABC.recv
+        self._orig = (orig_send, orig_recv)
+
+        def send(bus, msg, timeout=None):
+            if threading.get_ident() != me.thread_id:
+                return type(bus)._timer_send(bus, msg, timeout)
+            t0 = clock()
+            try:
+                return type(bus)._timer_send(bus, msg, timeout)
+            finally:
+                me.acc += clock() - t0
+
+        def recv(bus, timeout=None):
+            if threading.get_ident() != me.thread_id:
+                return orig_recv(bus, timeout)
+            t0 = clock()
+            try:
+                return orig_recv(bus, timeout)
+            finally:
+                me.acc += clock() - t0
+
+        self.send, self.recv = send, recv
+
+    def install(self, bus_cls) -> None:
+        bus_cls._timer_send = bus_cls.send    # the transport's own send (BusABC's is abstract)
+        bus_cls.send = self.send
+        can.BusABC.recv = self.recv
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    import can.interfaces.udp_multicast as udp
+    import rtctl.node as node_mod
+    from rtctl.cli.run import run_node
+
+    timer = TransportTimer(threading.get_ident())
+    timer.install(udp.UdpMulticastBus)
+    compute, transport = [], []
+    orig_record = node_mod.ControllerNode.record
+
+    def record(node, now, lateness, compute_s):
+        if lateness is not None:        # a fixed-rate tick: the loop hands its compute time
+            compute.append(compute_s * 1e9)
+            transport.append(timer.acc)
+        timer.acc = 0                   # the next tick starts counting from here
+        return orig_record(node, now, lateness, compute_s)
+    node_mod.ControllerNode.record = record
+
+    port = 45000 + os.getpid() % 1000
+    sets = ["controller.rate_hz=1000", "bus.interface=udp_multicast", f"bus.channel={GROUP}",
+            f"bus.extra.port={port}", f"duration_s={args.seconds + 15}", "settle_s=10"]
+    sim = subprocess.Popen([str(BIN / "firmware-sim"), "circle", "--mode", "realtime", "--json",
+                            *sum((["--set", s] for s in sets), [])],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        sc = load_scenario(ROOT / "config/scenarios/circle.yaml",
+                           sets + ["runtime.sched_priority=80", "runtime.mlockall=true", "runtime.dma_latency=true"])
+        with tempfile.TemporaryDirectory() as tmp:
+            stats = run_node(sc, duration=args.seconds, log_path=str(Path(tmp) / "tick.mcap"))
+    finally:
+        sim.terminate()
+        sim.wait(30)
+    skip = 1000                         # the first second: start-up
+    compute, transport = compute[skip:], transport[skip:]
+    ours = [c - t for c, t in zip(compute, transport)]
+    row = lambda xs: {q: pct(xs, q) / 1e3 for q in (50, 90, 99)}
+    res = {"ticks": len(compute), "state": stats["state"], "overruns": stats["overruns"],
+           "realtime": stats["realtime"], "compute_us": row(compute), "transport_us": row(transport),
+           "ours_us": row(ours), "rx_frames": stats.get("rx_frames")}
+    if args.json:
+        print(json.dumps(res))
+        return
+    print(f"rtctl run at 1 kHz on udp_multicast, {len(compute)} ticks, state {stats['state']}, "
+          f"overruns {stats['overruns']}, frames taken between ticks / in ticks: {stats.get('rx_frames')}")
+    print("| per tick (us) | p50 | p90 | p99 |")
+    print("|---|---|---|---|")
+    for name, key in (("compute (as logged)", "compute_us"), ("python-can send/recv in the tick", "transport_us"),
+                      ("our code (compute - transport)", "ours_us")):
+        r = res[key]
+        print(f"| {name} | {r[50]:.0f} | {r[90]:.0f} | {r[99]:.0f} |")
+    print(f"real-time settings: {stats['realtime']}")
+
+
+if __name__ == "__main__":
+    main()
