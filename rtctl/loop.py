@@ -180,11 +180,11 @@ class SlackReceiver:
 
 def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us: int = 0,
                    should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False,
-                   on_slack=None, rx_in_slack: bool = False) -> dict:
+                   writer=None, rx_in_slack: bool = False) -> dict:
     """Tick ``node`` every period until the duration ends, or the node has stopped after a
-    stop request (or after a fault, with ``exit_on_stop``). ``on_slack(wake_ns)`` is called at
-    the end of each tick with the next wake-up (the recorder's ``slack_until``: its writer
-    then works between ticks, never inside one). ``rx_in_slack``: frames are taken off the bus
+    stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder) gets
+    ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
+    inside one. ``rx_in_slack``: frames are taken off the bus
     between ticks by a SlackReceiver."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
@@ -235,8 +235,8 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 next_deadline += missed * period
             elif next_deadline - done > period // 2:
                 gc.collect(0)           # slack time: collect the young generation only
-            if on_slack is not None:
-                on_slack(next_deadline - spin)
+            if writer is not None:
+                writer.open_window(next_deadline - spin)
             if rx is not None:
                 rx.open_window(next_deadline - spin)
             if node.stopped:
@@ -258,12 +258,13 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
-                 exit_on_stop: bool = False, start_timeout_s: float = 120.0) -> dict:
+                 exit_on_stop: bool = False, start_timeout_s: float = 120.0, writer=None) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
     whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
     tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
-    same tick would integrate the dynamic extension twice."""
+    same tick would integrate the dynamic extension twice. ``writer`` (the recorder) writes only
+    while the loop waits for the next Sync (``open_window()`` / ``close_window()``)."""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -286,6 +287,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             sync_repeats += 1
             continue
         last_k = k
+        if writer is not None:
+            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s
@@ -299,6 +302,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         if ticks < len(round_trip):
             round_trip[ticks] = dt / 1000.0
         ticks += 1
+        if writer is not None:
+            writer.open_window()
         if node.stopped and (stop_seen or exit_on_stop):
             break
     rt = sorted(round_trip[:min(ticks, len(round_trip))])

@@ -19,12 +19,20 @@ Why it is built this way:
 * The writer shares the GIL with the tick: it works in batches of at most 64 records
   (about 0.1-0.4 ms) and sleeps in between, builds no per-message indexes (pure Python, ~1 ms a
   chunk) and compresses with the GIL released.
-* Slack-time writing: a fixed-rate loop calls ``slack_until(wake_ns)`` after each tick. From
-  the first call the writer works only in that window (until ``guard_us`` before the loop's next
-  wake-up) and waits on an event otherwise. Without it, the writer wakes during a tick, takes
-  the GIL whenever the tick makes a syscall (each CAN frame is one) and keeps it for its whole
-  batch: that was most of the tick's p99 compute time and wake lateness at 1 kHz. If no window
-  opens for ``idle_s`` (50 ms; the loop ended or stalled) the writer writes anyway, so nothing piles up.
+* Slack-time writing: a loop opens a window after each tick, ``open_window(wake_ns)`` (a
+  fixed-rate loop: until ``guard_us`` before its next wake-up) or ``open_window()`` (lock-step:
+  until ``close_window()`` when the next Sync arrives). From the first call the writer works
+  only inside a window, hands the GIL on every few records (``time.sleep(0)``) so that a tick
+  waiting for it gets it at once, and outside a window waits on an event, not on the GIL.
+  Without this the writer woke during a tick, took the GIL whenever the tick made a syscall
+  (each CAN frame is one) and kept it for its whole batch: most of the tick's p99 compute
+  time and wake lateness at 1 kHz. If no window opens for ``idle_s`` (50 ms: the loop ended
+  or stalled) the writer writes a batch anyway, so nothing piles up.
+* Closing a chunk holds the GIL throughout (python-mcap calls ``zstandard.compress``, which
+  does not release it): about 4 us per kB, 1 ms for the 250 kB that 0.25 s at 1 kHz makes. A
+  real-time writer therefore uses small chunks (``rtctl run``: 32 kB, about 130 us, closed by
+  the mcap writer as they fill) and starts a timed flush only with ``flush_reserve_us`` of its
+  window left.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -139,8 +147,8 @@ class Recorder:
     def __init__(self, path, *, profile: str = "rtctl", metadata: dict | None = None,
                  attachments: Iterable[tuple[str, str, bytes]] = (), queue_size: int = 65536,
                  flush_interval_s: float = 0.25, threaded: bool = True, t0_ns: int | None = None,
-                 stats_interval_s: float = 1.0, chunk_size: int = 4 << 20, guard_us: float = 100.0,
-                 idle_s: float = 0.05):
+                 stats_interval_s: float = 1.0, chunk_size: int = 4 << 20, guard_us: float = 200.0,
+                 idle_s: float = 0.05, flush_reserve_us: float = 300.0):
         self.path = str(path)
         self._file = open(self.path, "wb")
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
@@ -174,10 +182,12 @@ class Recorder:
         self._closed = False
         self._stats_ch = self.register("/rtctl/stats")
         self._threaded = threaded
-        self._slack = threading.Event()     # set by slack_until: a window to write in is open
-        self._slack_end = None              # None: not paced by a loop; else CLOCK_MONOTONIC ns
+        self._window = threading.Event()    # set: a window to write in is open
+        self._window_end = None             # None: not paced by a loop; else CLOCK_MONOTONIC ns
+        self._gate = threading.Lock()       # a window is not closed by the writer after a new one opened
         self._guard = int(guard_us * 1000)
         self._idle = float(idle_s)          # no window for this long: write anyway
+        self._flush_reserve = int(flush_reserve_us * 1000)
         atexit.register(self.close)   # a forgotten close still leaves a complete file
         if threaded:
             self._stop = False
@@ -276,50 +286,64 @@ class Recorder:
         self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
         self._next_flush = time.monotonic() + self._flush_every
 
-    def slack_until(self, wake_ns: int) -> None:
-        """The tick is done and the loop wakes next at ``wake_ns`` (CLOCK_MONOTONIC): the
-        writer may work until ``guard_us`` before it. The first call turns on slack-time writing."""
-        self._slack_end = wake_ns - self._guard
-        self._slack.set()
+    def open_window(self, wake_ns: int | None = None) -> None:
+        """The tick is done: the writer may work until ``guard_us`` before ``wake_ns``
+        (CLOCK_MONOTONIC), or with None until ``close_window()``. The first call turns on
+        window pacing for good."""
+        with self._gate:
+            self._window_end = wake_ns - self._guard if wake_ns is not None else _FOREVER
+            self._window.set()
+
+    def close_window(self) -> None:
+        self._window.clear()
 
     def _run(self) -> None:
         """Writer thread: drain in small batches so that the GIL is never held long, sleep
-        briefly when idle (or wait for the loop's slack window), flush on time. Survives I/O
-        errors (counted, records lost)."""
+        briefly when idle (or wait for the loop's window), flush on time. Survives I/O errors
+        (counted, records lost)."""
         q, popleft, write = self._q, self._q.popleft, self._write
-        slack, clock = self._slack, time.monotonic_ns
+        window, clock, sleep = self._window, time.monotonic_ns, time.sleep
         batch = 64
         while True:
-            end = self._slack_end
-            if end is not None:         # paced by the loop: wait for its window
-                if slack.wait(self._idle):
-                    slack.clear()
-                    end = self._slack_end
-                else:
-                    end = clock() + 50_000_000
+            end = self._window_end
+            if end is not None:         # paced: wait for a window (no window for idle_s: the
+                end = self._window_end if window.wait(self._idle) else None   # loop stalled or ended)
             n = len(q)
             if n > self.queue_peak:
                 self.queue_peak = n
             try:
-                if n:
-                    with self._lock:
-                        if end is None:
+                if end is None:         # not paced (or no window for idle_s)
+                    if n:
+                        with self._lock:
                             for _ in range(min(n, batch)):
                                 write(*popleft())
-                        else:
-                            while q and clock() < end:
-                                write(*popleft())
-                elif self._stop:
-                    break
-                if time.monotonic() >= self._next_flush and (end is None or clock() < end):
+                    elif self._stop:
+                        break
+                    if time.monotonic() >= self._next_flush:
+                        with self._lock:
+                            self._flush()
+                    sleep(0.0002 if n > batch else 0.002)
+                    continue
+                k = 0
+                while q and window.is_set() and clock() < end:
+                    with self._lock:
+                        write(*popleft())
+                    k += 1
+                    if k % 4 == 0:
+                        sleep(0)        # hand the GIL to a tick that is waiting for it
+                if window.is_set() and clock() < end - self._flush_reserve and time.monotonic() >= self._next_flush:
                     with self._lock:
                         self._flush()
+                if clock() >= end:      # this window is over: wait for the next one
+                    with self._gate:
+                        if self._window_end == end:
+                            window.clear()
+                elif not q:
+                    sleep(0.0005)       # nothing to write yet; the window stays open
             except Exception as e:  # e.g. disk full: keep draining (and losing) rather than block
                 self.write_errors += 1
                 self.last_error = f"{type(e).__name__}: {e}"
                 self._next_flush = time.monotonic() + self._flush_every
-            if end is None:
-                time.sleep(0.0002 if n > batch else 0.002)
 
     def close(self) -> None:
         """Drain the queue, write the final ``/rtctl/stats`` record, summary and index."""
@@ -328,8 +352,8 @@ class Recorder:
         atexit.unregister(self.close)
         if self._threaded:
             self._stop = True
-            self._slack_end = None      # drain at full speed: the loop has ended
-            self._slack.set()
+            self._window_end = None     # drain at full speed: the loop has ended
+            self._window.set()
             self._thread.join()
         self._closed = True
         self._qmax = 0  # later puts are refused and counted
@@ -345,6 +369,10 @@ class Recorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_FOREVER = 1 << 62   # an open-ended window (lock-step: until the next Sync)
+REALTIME_CHUNK = 32 << 10   # chunk size for real-time writers: closing one holds the GIL ~130 us
 
 
 # ----------------------------------------------------------------------------- message helpers

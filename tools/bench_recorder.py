@@ -1,7 +1,8 @@
 """Benchmark of the flight recorder and of `rtctl-log summary`.
 
 Prints: (1) what ``put`` adds to a 1 kHz tick (one tick tuple + 6 CAN frames per tick, writer
-thread running), and the wake lateness of that sleep-paced loop with and without the recorder
+thread working in the windows the loop opens after each tick, 32 kB chunks, both as in
+``rtctl run``), and the wake lateness of that sleep-paced loop with and without the recorder
 (the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
 (3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log.
 
@@ -18,7 +19,7 @@ import sys
 import tempfile
 import time
 
-from rtctl.recorder import Recorder, encode_can, encode_tick, log_message
+from rtctl.recorder import REALTIME_CHUNK, Recorder, encode_can, encode_tick, log_message
 
 CAN_PER_TICK = 6
 RATE = 1000
@@ -73,12 +74,13 @@ def paced_loop(rec: Recorder | None, seconds: float):
             for j in range(CAN_PER_TICK):
                 rec.put(ch[1 + (j & 1)], deadline, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
             put_ns.append((time.perf_counter_ns() - a) / 1e3)
+            rec.open_window(deadline + 1_000_000)   # as rtctl run: the writer works between ticks
     return put_ns, late
 
 
 def writer_rate(path: str, ticks: int) -> tuple[float, int]:
     """Records/s of the writer path (encode + JSON + MCAP + zstd + flushes) run synchronously."""
-    rec = Recorder(path, metadata={"rtctl": {"source": "bench"}}, threaded=False)
+    rec = Recorder(path, metadata={"rtctl": {"source": "bench"}}, threaded=False, chunk_size=REALTIME_CHUNK)
     ch = register_all(rec)
     snaps = [synth_tick(k) for k in range(ticks)]
     a = time.perf_counter()
@@ -95,7 +97,7 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
 def generate_log(path: str, minutes: float) -> int:
     """A `minutes`-long 1 kHz log (ticks, CAN, events), written synchronously."""
     rec = Recorder(path, metadata={"rtctl": {"source": "bench", "rate_hz": str(RATE), "settle_s": "10"}},
-                   threaded=False)
+                   threaded=False, chunk_size=REALTIME_CHUNK)
     ch = register_all(rec)
     ev = rec.register("/events")
     n = int(minutes * 60 * RATE)
@@ -131,7 +133,8 @@ def main(argv=None) -> int:
     put_us, dropped, lines = [], 0, []
     for rep in range(args.reps):          # alternate, since a shared VM's noise drifts
         _, late0 = paced_loop(None, args.paced_s)
-        rec = Recorder(os.path.join(tmp, "paced.mcap"), metadata={"rtctl": {"source": "bench"}})
+        rec = Recorder(os.path.join(tmp, "paced.mcap"), metadata={"rtctl": {"source": "bench"}},
+                       chunk_size=REALTIME_CHUNK)
         p, late1 = paced_loop(rec, args.paced_s)
         rec.close()
         put_us += p

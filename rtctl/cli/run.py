@@ -58,13 +58,13 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     from ..flightlog import run_attachments, run_metadata
     from ..loop import RealtimeSettings, run_fixed_rate, run_lockstep
     from ..node import ControllerNode
-    from ..recorder import Recorder
+    from ..recorder import REALTIME_CHUNK, Recorder
 
     bus_cfg = scenario_bus_config(scenario.bus, interface, channel)
     codec = Codec.from_dbc()
     bus = make_bus(bus_cfg)
     rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
-                   attachments=run_attachments(scenario)) if log_path else None
+                   attachments=run_attachments(scenario), chunk_size=REALTIME_CHUNK) if log_path else None
     node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if bus_cfg.interface == UDP_MULTICAST else None,
                           recorder=rec, sync=sync)
     rt = RealtimeSettings(scenario.runtime)
@@ -72,12 +72,12 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     try:
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
-                                      exit_on_stop=exit_on_stop)
+                                      exit_on_stop=exit_on_stop, writer=rec)
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
                                         should_rearm=signals.take_rearm,
-                                        on_slack=rec.slack_until if rec is not None else None,
+                                        writer=rec,
                                         rx_in_slack=scenario.runtime.rx_in_slack)
     finally:
         rt.close()
