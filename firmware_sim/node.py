@@ -531,32 +531,20 @@ def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False
     (unanswered after the controller reported STOPPED: it went quiet on purpose)."""
     timeout = node.sc.firmware.lockstep_timeout_s
     consecutive = 0
-    rec = node.rec
-
-    def wait(k: int, seconds: float) -> bool:
-        """wait_answer, with the truth log's writer working only meanwhile (not in the step)."""
-        if rec is None:
-            return wait_answer(node, k, seconds, stop, clock)
-        rec.open_window()
-        try:
-            return wait_answer(node, k, seconds, stop, clock)
-        finally:
-            rec.close_window()
-
     for k in range(node.n_ticks):
         if stop():
             return "signal"
         node.lockstep_begin(k)
         if k == 0:
             give_up = clock() + start_timeout
-            while not wait(0, min(0.2, timeout)):
+            while not wait_answer(node, 0, min(0.2, timeout), stop, clock):
                 if stop():
                     return "signal"
                 if clock() > give_up:
                     node.log(0.0, "ERROR", f"no controller answered Sync 0 within {start_timeout} s")
                     return "start_timeout"
                 node.resend_start()
-        elif not wait(k, timeout):
+        elif not wait_answer(node, k, timeout, stop, clock):
             if stop():
                 return "signal"
             node.lockstep_timeouts += 1

@@ -258,13 +258,12 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
-                 exit_on_stop: bool = False, start_timeout_s: float = 120.0, writer=None) -> dict:
+                 exit_on_stop: bool = False, start_timeout_s: float = 120.0) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
     whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
     tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
-    same tick would integrate the dynamic extension twice. ``writer`` (the recorder) writes only
-    while the loop waits for the next Sync (``open_window()`` / ``close_window()``)."""
+    same tick would integrate the dynamic extension twice."""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -287,8 +286,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             sync_repeats += 1
             continue
         last_k = k
-        if writer is not None:
-            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s
@@ -302,8 +299,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         if ticks < len(round_trip):
             round_trip[ticks] = dt / 1000.0
         ticks += 1
-        if writer is not None:
-            writer.open_window()
         if node.stopped and (stop_seen or exit_on_stop):
             break
     rt = sorted(round_trip[:min(ticks, len(round_trip))])

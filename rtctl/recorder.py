@@ -19,15 +19,15 @@ Why it is built this way:
 * The writer shares the GIL with the tick: it works in batches of at most 64 records
   (about 0.1-0.4 ms) and sleeps in between, builds no per-message indexes (pure Python, ~1 ms a
   chunk) and compresses with the GIL released.
-* Slack-time writing: a loop opens a window after each tick, ``open_window(wake_ns)`` (a
-  fixed-rate loop: until ``guard_us`` before its next wake-up) or ``open_window()`` (lock-step:
-  until ``close_window()`` when the next Sync arrives). From the first call the writer works
-  only inside a window, hands the GIL on every few records (``time.sleep(0)``) so that a tick
-  waiting for it gets it at once, and outside a window waits on an event, not on the GIL.
-  Without this the writer woke during a tick, took the GIL whenever the tick made a syscall
-  (each CAN frame is one) and kept it for its whole batch: most of the tick's p99 compute
-  time and wake lateness at 1 kHz. If no window opens for ``idle_s`` (50 ms: the loop ended
-  or stalled) the writer writes a batch anyway, so nothing piles up.
+* Slack-time writing: a fixed-rate loop calls ``open_window(wake_ns)`` after each tick: the
+  writer may work until ``guard_us`` before the loop's next wake-up. From the first call the
+  writer works only inside such a window, hands the GIL on every few records
+  (``time.sleep(0)``) so that a tick waiting for it gets it at once, and outside a window waits
+  on an event, not on the GIL. Without this the writer woke during a tick, took the GIL
+  whenever the tick made a syscall (each CAN frame is one) and kept it for its whole batch:
+  most of the tick's p99 compute time and wake lateness at 1 kHz. If no window opens for
+  ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
+  piles up. (Lock-step runs are not paced: measured, it changed nothing there.)
 * Closing a chunk holds the GIL throughout (python-mcap calls ``zstandard.compress``, which
   does not release it): about 4 us per kB, 1 ms for the 250 kB that 0.25 s at 1 kHz makes. A
   real-time writer therefore uses small chunks (``rtctl run``: 32 kB, about 130 us, closed by
@@ -286,20 +286,16 @@ class Recorder:
         self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
         self._next_flush = time.monotonic() + self._flush_every
 
-    def open_window(self, wake_ns: int | None = None) -> None:
+    def open_window(self, wake_ns: int) -> None:
         """The tick is done: the writer may work until ``guard_us`` before ``wake_ns``
-        (CLOCK_MONOTONIC), or with None until ``close_window()``. The first call turns on
-        window pacing for good."""
+        (CLOCK_MONOTONIC). The first call turns on window pacing for good."""
         with self._gate:
-            self._window_end = wake_ns - self._guard if wake_ns is not None else _FOREVER
+            self._window_end = wake_ns - self._guard
             self._window.set()
-
-    def close_window(self) -> None:
-        self._window.clear()
 
     def _run(self) -> None:
         """Writer thread: drain in small batches so that the GIL is never held long, sleep
-        briefly when idle (or wait for the loop's window), flush on time. Survives I/O errors
+        briefly when idle (or wait for the loop's next window), flush on time. Survives I/O errors
         (counted, records lost)."""
         q, popleft, write = self._q, self._q.popleft, self._write
         window, clock, sleep = self._window, time.monotonic_ns, time.sleep
@@ -325,13 +321,13 @@ class Recorder:
                     sleep(0.0002 if n > batch else 0.002)
                     continue
                 k = 0
-                while q and window.is_set() and clock() < end:
+                while q and clock() < end:
                     with self._lock:
                         write(*popleft())
                     k += 1
                     if k % 4 == 0:
                         sleep(0)        # hand the GIL to a tick that is waiting for it
-                if window.is_set() and clock() < end - self._flush_reserve and time.monotonic() >= self._next_flush:
+                if clock() < end - self._flush_reserve and time.monotonic() >= self._next_flush:
                     with self._lock:
                         self._flush()
                 if clock() >= end:      # this window is over: wait for the next one
@@ -371,7 +367,6 @@ class Recorder:
         self.close()
 
 
-_FOREVER = 1 << 62   # an open-ended window (lock-step: until the next Sync)
 REALTIME_CHUNK = 32 << 10   # chunk size for real-time writers: closing one holds the GIL ~130 us
 
 

@@ -182,8 +182,8 @@ def test_full_queue_drops_and_counts_and_put_never_blocks(tmp_path):
 
 
 def test_paced_writer_writes_only_in_the_loops_slack_windows(tmp_path):
-    """Once paced, the writer writes only inside a window: timed (fixed-rate loop) or open until
-    closed (lock-step); records wait in the queue meanwhile."""
+    """Once paced by open_window(), the writer writes only inside a window; records wait in the
+    queue meanwhile."""
     p = tmp_path / "paced.mcap"
     rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, idle_s=30.0)
     ch = rec.register("/can/rx", encode=R.encode_can)
@@ -198,19 +198,8 @@ def test_paced_writer_writes_only_in_the_loops_slack_windows(tmp_path):
     while rec._q and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not rec._q
-    rec.close_window()                             # lock-step: a Sync arrived
-    time.sleep(0.05)
-    for k in range(20, 30):
-        rec.put(ch, k, (k / 1000, 1, False, b"\x01"))
-    time.sleep(0.3)
-    assert len(rec._q) == 10
-    rec.open_window()                              # open until closed
-    deadline = time.monotonic() + 10
-    while rec._q and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert not rec._q
     rec.close()
-    assert summarize(str(p))["can"]["rx"] == 30
+    assert summarize(str(p))["can"]["rx"] == 20
 
 
 def test_bad_records_do_not_kill_the_writer(tmp_path):

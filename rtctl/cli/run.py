@@ -72,7 +72,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     try:
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
-                                      exit_on_stop=exit_on_stop, writer=rec)
+                                      exit_on_stop=exit_on_stop)
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
