@@ -12,7 +12,7 @@ of the p99s, the overruns against cyclictest's wake-ups later than one period, t
 compute time (p50, p99, including codec and logging hand-off), and resident memory at start and
 at the end (``--soak 600`` runs a 10-minute 500 Hz soak and reports the growth per minute).
 
-Run as root: sudo .venv/bin/python tools/bench_realtime.py [--seconds 60] [--soak 600] [--json]
+Run as root: sudo .venv/bin/python tools/bench_realtime.py [--seconds 60] [--reps 2] [--soak 600] [--json]
 """
 from __future__ import annotations
 
@@ -95,21 +95,16 @@ def row(name, xs):
     return f"| {name} | {len(xs)} | {pct(xs, 50):.0f} | {pct(xs, 99):.0f} | {pct(xs, 99.9):.0f} | {max(xs) if xs else float('nan'):.0f} |"
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--soak", type=float, default=0.0, help="also a soak of this many seconds at 500 Hz (RSS growth)")
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-"))
-    port = 43000 + os.getpid() % 2000
+def session(seconds: float, port: int, tmp: Path) -> dict:
+    """cyclictest and rtctl run at 1 kHz, then both at 500 Hz (2 ms), one after the other."""
     res = {}
-    ct1 = cyclictest(args.seconds, 1000)
-    st1, late1, comp1, rss1 = hil_run(1000, args.seconds, port, tmp / "run1k.mcap")
-    ct2 = cyclictest(args.seconds, 2000)
-    st2, late2, comp2, rss2 = hil_run(500, args.seconds, port + 1, tmp / "run500.mcap")
-    res["cyclictest_1k_us"] = {q: pct(ct1, q) for q in (50, 99, 99.9)} | {"max": max(ct1)}
-    res["rtctl_1k_us"] = {q: pct(late1, q) for q in (50, 99, 99.9)} | {"max": max(late1)}
+    ct1 = cyclictest(seconds, 1000)
+    st1, late1, comp1, rss1 = hil_run(1000, seconds, port, tmp / f"run1k-{port}.mcap")
+    ct2 = cyclictest(seconds, 2000)
+    st2, late2, comp2, rss2 = hil_run(500, seconds, port + 1, tmp / f"run500-{port}.mcap")
+    dist = lambda xs: {q: pct(xs, q) for q in (50, 99, 99.9)} | {"max": max(xs), "n": len(xs)}
+    res["cyclictest_1k_us"], res["rtctl_1k_us"] = dist(ct1), dist(late1)
+    res["cyclictest_500_us"], res["rtctl_500_us"] = dist(ct2), dist(late2)
     res["p99_ratio_1k"] = pct(late1, 99) / pct(ct1, 99)
     res["overruns_1k"] = st1["overruns"]
     res["cyclictest_1k_late_over_1ms"] = sum(v > 1000 for v in ct1)
@@ -119,34 +114,58 @@ def main(argv=None):
     res["compute_500_us"] = {"p50": pct(comp2, 50), "p99": pct(comp2, 99)}
     res["rss_kb_start_end_1k"] = [rss1[0][1], rss1[-1][1]] if rss1 else None
     res["realtime_applied"] = st1["realtime"]
-    if args.soak:
-        st3, _, _, rss3 = hil_run(500, args.soak, port + 2, tmp / "soak.mcap", sample_rss_every=5.0)
-        minutes = (rss3[-1][0] - rss3[0][0]) / 60
-        res["soak_rss_kb_start_end"] = [rss3[0][1], rss3[-1][1]]
-        res["soak_rss_growth_kb_per_min"] = (rss3[-1][1] - rss3[0][1]) / max(minutes, 1e-9)
-        res["soak_overruns"] = st3["overruns"]
-    if args.json:
-        print(json.dumps(res))
-        return
-    print(f"wake lateness, {args.seconds:g} s each, same session (us)")
+    return res
+
+
+def print_session(res: dict, seconds: float) -> None:
+    print(f"wake lateness, {seconds:g} s each, same session (us)")
     print("| loop | wake-ups | p50 | p99 | p99.9 | max |")
     print("|---|---|---|---|---|---|")
-    print(row("cyclictest -m -p 80 -i 1000", ct1))
-    print(row("rtctl run, 1 kHz", late1))
-    print(row("cyclictest -m -p 80 -i 2000", ct2))
-    print(row("rtctl run, 500 Hz", late2))
+    for name, key in (("cyclictest -m -p 80 -i 1000", "cyclictest_1k_us"), ("rtctl run, 1 kHz", "rtctl_1k_us"),
+                      ("cyclictest -m -p 80 -i 2000", "cyclictest_500_us"), ("rtctl run, 500 Hz", "rtctl_500_us")):
+        d = res[key]
+        print(f"| {name} | {d['n']} | {d[50]:.0f} | {d[99]:.0f} | {d[99.9]:.0f} | {d['max']:.0f} |")
     print(f"p99 ratio rtctl / cyclictest at 1 kHz: {res['p99_ratio_1k']:.2f}")
-    print(f"1 kHz: overruns {st1['overruns']}, cyclictest wake-ups later than 1 ms: {res['cyclictest_1k_late_over_1ms']}")
-    print(f"500 Hz: overruns {st2['overruns']}, cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
+    print(f"1 kHz: overruns {res['overruns_1k']}, cyclictest wake-ups later than 1 ms: {res['cyclictest_1k_late_over_1ms']}")
+    print(f"500 Hz: overruns {res['overruns_500']}, cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
     print(f"tick compute (us): 1 kHz p50 {res['compute_1k_us']['p50']:.0f} p99 {res['compute_1k_us']['p99']:.0f}; "
           f"500 Hz p50 {res['compute_500_us']['p50']:.0f} p99 {res['compute_500_us']['p99']:.0f}")
-    if rss1:
-        print(f"RSS of rtctl run: {rss1[0][1] / 1024:.1f} MB at start, {rss1[-1][1] / 1024:.1f} MB after {args.seconds:g} s")
+    if res["rss_kb_start_end_1k"]:
+        a, b = res["rss_kb_start_end_1k"]
+        print(f"RSS of rtctl run: {a / 1024:.1f} MB at start, {b / 1024:.1f} MB after {seconds:g} s")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--reps", type=int, default=1, help="repeat the whole session (a shared VM's noise drifts)")
+    ap.add_argument("--soak", type=float, default=0.0, help="also a soak of this many seconds at 500 Hz (RSS growth)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-"))
+    port = 43000 + os.getpid() % 2000
+    out = {"sessions": []}
+    for rep in range(args.reps):
+        res = session(args.seconds, port + 3 * rep, tmp)
+        out["sessions"].append(res)
+        if not args.json:
+            if args.reps > 1:
+                print(f"== session {rep + 1} of {args.reps}")
+            print_session(res, args.seconds)
     if args.soak:
-        print(f"soak {args.soak:g} s at 500 Hz: RSS {res['soak_rss_kb_start_end'][0] / 1024:.1f} -> "
-              f"{res['soak_rss_kb_start_end'][1] / 1024:.1f} MB, {res['soak_rss_growth_kb_per_min']:.0f} kB/min, "
-              f"overruns {res['soak_overruns']}")
-    print(f"real-time settings: {st1['realtime']}")
+        st3, _, _, rss3 = hil_run(500, args.soak, port + 3 * args.reps, tmp / "soak.mcap", sample_rss_every=5.0)
+        minutes = (rss3[-1][0] - rss3[0][0]) / 60
+        out["soak_rss_kb_start_end"] = [rss3[0][1], rss3[-1][1]]
+        out["soak_rss_growth_kb_per_min"] = (rss3[-1][1] - rss3[0][1]) / max(minutes, 1e-9)
+        out["soak_overruns"] = st3["overruns"]
+        if not args.json:
+            print(f"soak {args.soak:g} s at 500 Hz: RSS {out['soak_rss_kb_start_end'][0] / 1024:.1f} -> "
+                  f"{out['soak_rss_kb_start_end'][1] / 1024:.1f} MB, {out['soak_rss_growth_kb_per_min']:.0f} kB/min, "
+                  f"overruns {out['soak_overruns']}")
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"real-time settings: {out['sessions'][0]['realtime_applied']}")
 
 
 if __name__ == "__main__":
