@@ -22,11 +22,11 @@ Lock-step: one tick per Sync frame; the node's time is Sync.Tick x period, the s
 from __future__ import annotations
 
 import array
+import collections
 import ctypes
 import ctypes.util
 import gc
 import os
-import collections
 import struct
 import sys
 import threading
@@ -184,8 +184,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     """Tick ``node`` every period until the duration ends, or the node has stopped after a
     stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder) gets
     ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
-    inside one. ``rx_in_slack``: frames are taken off the bus
-    between ticks by a SlackReceiver."""
+    inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus between ticks."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
     recv = bus.recv

@@ -287,19 +287,19 @@ class ControllerNode:
     def _send(self, now: float, st) -> None:
         frames = self.tx.tick_frames(self.tick_count if self.last_sync_tick is None else self.last_sync_tick,
                                      self.torque, int(self.state), int(self.fault), self.overruns)
-        t_ns = int(now * NS)
-        rec = self.rec
+        sent = []
         try:
             for cid, data in frames:
                 if self.echo is not None:
                     self.echo.sent(cid, data)
                 self.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False), timeout=0.0005)
-                if rec is not None:
-                    rec.put(self.ch_tx, t_ns, (now, cid, False, data))
+                sent.append((now, cid, False, data))
         except (can.CanError, OSError) as exc:
             self.send_failures += 1
             if self.state not in (FAULT, STOPPED):
                 self._trip(now, FaultCode.BUS_ERROR, f"send failed: {exc}")
+        if self.rec is not None and sent:
+            self.rec.put_many(self.ch_tx, int(now * NS), sent)   # one hand-off for the tick's frames
 
     def record(self, now: float, lateness, compute) -> None:
         """Hand this tick's record to the recorder (after the loop measured the compute time)."""

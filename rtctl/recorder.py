@@ -28,11 +28,13 @@ Why it is built this way:
   most of the tick's p99 compute time and wake lateness at 1 kHz. If no window opens for
   ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
   piles up. (Lock-step runs are not paced: measured, it changed nothing there.)
-* Closing a chunk holds the GIL throughout (python-mcap calls ``zstandard.compress``, which
-  does not release it): about 4 us per kB, 1 ms for the 250 kB that 0.25 s at 1 kHz makes. A
-  real-time writer therefore uses small chunks (``rtctl run``: 32 kB, about 130 us, closed by
-  the mcap writer as they fill) and starts a timed flush only with ``flush_reserve_us`` of its
-  window left.
+* Chunks: zstandard releases the GIL while it compresses, but python-mcap's closing of a chunk
+  (joining the records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500
+  records of 0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
+  closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
+  real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~170 us of GIL, ~250 kB/min at
+  500 Hz), closed by the mcap writer as they fill, and starts a timed flush only with
+  ``flush_reserve_us`` of its window left.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -238,6 +240,20 @@ class Recorder:
         q.append((ch, log_time_ns, obj))
         return True
 
+    def put_many(self, ch: int, log_time_ns: int, objs: list) -> bool:
+        """Queue several records of one channel with one timestamp (a tick's CAN frames) in one
+        O(1) step; the writer writes them as separate messages, in order. A full queue drops
+        (and counts) them all."""
+        if not self._threaded:
+            return self._put_sync(-1 - ch, log_time_ns, objs)
+        q = self._q
+        if len(q) >= self._qmax:
+            for _ in objs:
+                next(self._drops)
+            return False
+        q.append((-1 - ch, log_time_ns, objs))
+        return True
+
     def _put_sync(self, ch: int, log_time_ns: int, obj: Any) -> bool:
         """``threaded=False``: encode and write now (in-process simulator, no deadline)."""
         if self._closed:
@@ -256,6 +272,11 @@ class Recorder:
 
     # -- writer side
     def _write(self, ch: int, t: int, obj: Any) -> bool:
+        if ch < 0:                       # put_many: a list of records of channel -1 - ch
+            ok = True
+            for o in obj:
+                ok = self._write(-1 - ch, t, o) and ok
+            return ok
         try:
             cid, encode = self._channels[ch]
             data = dumps(encode(obj) if encode is not None else obj)
@@ -367,7 +388,7 @@ class Recorder:
         self.close()
 
 
-REALTIME_CHUNK = 32 << 10   # chunk size for real-time writers: closing one holds the GIL ~130 us
+REALTIME_CHUNK = 128 << 10   # chunk size for real-time writers (see the module's docstring)
 
 
 # ----------------------------------------------------------------------------- message helpers

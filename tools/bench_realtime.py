@@ -1,11 +1,14 @@
 """Real-time benchmark: `rtctl run` against `firmware-sim` (real time) beside cyclictest.
 
-In one session on this machine, one after the other (they would fight for the 2 cores):
+In one session on this machine, one after the other (they would fight for the 2 cores), then
+together:
 
 1. ``cyclictest -m -p 80 -i 1000`` for the run length, every wake-up recorded (-v);
 2. ``rtctl run`` at 1 kHz, SCHED_FIFO 80, mlockall, cpu_dma_latency 0 (as cyclictest), against
    ``firmware-sim --mode realtime`` over udp_multicast on an interface-local ff11: group;
 3. the same pair at 500 Hz, and cyclictest at a 2 ms interval;
+4. the 500 Hz pair once more with cyclictest -i 2000 running beside it (the machine's wake-ups
+   under our load: a busy VM is preempted by its host more often than an idle one);
 
 then prints both wake-lateness distributions side by side (p50, p99, p99.9, max), the ratio
 of the p99s, the overruns against cyclictest's wake-ups later than one period, the tick's
@@ -23,6 +26,7 @@ import re
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -102,6 +106,13 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
     st1, late1, comp1, rss1 = hil_run(1000, seconds, port, tmp / f"run1k-{port}.mcap")
     ct2 = cyclictest(seconds, 2000)
     st2, late2, comp2, rss2 = hil_run(500, seconds, port + 1, tmp / f"run500-{port}.mcap")
+    # the same pair again with cyclictest running beside it: the machine's wake-ups under the
+    # load of our two processes (a busy VM gets preempted by its host more than an idle one)
+    ct3 = []
+    beside = threading.Thread(target=lambda: (time.sleep(3.0), ct3.extend(cyclictest(seconds - 3.0, 2000))))
+    beside.start()
+    st3, _, _, _ = hil_run(500, seconds, port + 2, tmp / f"run500b-{port}.mcap")
+    beside.join()
     dist = lambda xs: {q: pct(xs, q) for q in (50, 99, 99.9)} | {"max": max(xs), "n": len(xs)}
     res["cyclictest_1k_us"], res["rtctl_1k_us"] = dist(ct1), dist(late1)
     res["cyclictest_500_us"], res["rtctl_500_us"] = dist(ct2), dist(late2)
@@ -110,6 +121,10 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
     res["cyclictest_1k_late_over_1ms"] = sum(v > 1000 for v in ct1)
     res["overruns_500"] = st2["overruns"]
     res["cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct2)
+    res["overrun_ticks_500"] = sum(1 for a, b in zip(late2, comp2) if a + b > 2000)
+    res["beside_overruns_500"] = st3["overruns"]
+    res["beside_cyclictest_500_us"] = dist(ct3)
+    res["beside_cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct3)
     res["compute_1k_us"] = {"p50": pct(comp1, 50), "p99": pct(comp1, 99)}
     res["compute_500_us"] = {"p50": pct(comp2, 50), "p99": pct(comp2, 99)}
     res["rss_kb_start_end_1k"] = [rss1[0][1], rss1[-1][1]] if rss1 else None
@@ -127,7 +142,12 @@ def print_session(res: dict, seconds: float) -> None:
         print(f"| {name} | {d['n']} | {d[50]:.0f} | {d[99]:.0f} | {d[99.9]:.0f} | {d['max']:.0f} |")
     print(f"p99 ratio rtctl / cyclictest at 1 kHz: {res['p99_ratio_1k']:.2f}")
     print(f"1 kHz: overruns {res['overruns_1k']}, cyclictest wake-ups later than 1 ms: {res['cyclictest_1k_late_over_1ms']}")
-    print(f"500 Hz: overruns {res['overruns_500']}, cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
+    print(f"500 Hz: overruns {res['overruns_500']} (deadlines skipped, in {res['overrun_ticks_500']} ticks that ended "
+          f"after the next deadline), cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
+    b = res["beside_cyclictest_500_us"]
+    print(f"500 Hz with cyclictest -i 2000 running beside it: overruns {res['beside_overruns_500']}, cyclictest "
+          f"wake-ups later than 2 ms {res['beside_cyclictest_500_late_over_2ms']} of {b['n']} "
+          f"(p50 {b[50]:.0f}, p99 {b[99]:.0f}, max {b['max']:.0f} us)")
     print(f"tick compute (us): 1 kHz p50 {res['compute_1k_us']['p50']:.0f} p99 {res['compute_1k_us']['p99']:.0f}; "
           f"500 Hz p50 {res['compute_500_us']['p50']:.0f} p99 {res['compute_500_us']['p99']:.0f}")
     if res["rss_kb_start_end_1k"]:

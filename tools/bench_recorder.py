@@ -1,7 +1,7 @@
 """Benchmark of the flight recorder and of `rtctl-log summary`.
 
-Prints: (1) what ``put`` adds to a 1 kHz tick (one tick tuple + 6 CAN frames per tick, writer
-thread working in the windows the loop opens after each tick, 32 kB chunks, both as in
+Prints: (1) what the hand-off adds to a 1 kHz tick (the tick record, 4 received frames one put
+each, the 5 sent frames in one ``put_many``, as ``rtctl run`` does; writer thread working in the windows the loop opens after each tick, 128 kB chunks, both as in
 ``rtctl run``), and the wake lateness of that sleep-paced loop with and without the recorder
 (the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
 (3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log.
@@ -21,7 +21,11 @@ import time
 
 from rtctl.recorder import REALTIME_CHUNK, Recorder, encode_can, encode_tick, log_message
 
-CAN_PER_TICK = 6
+# As rtctl run at 1 kHz hands them over: the tick record, each received estimate frame on its
+# own put, the tick's five sent frames in one put_many.
+RX_PER_TICK = 4
+TX_PER_TICK = 5
+RECORDS_PER_TICK = 1 + RX_PER_TICK + TX_PER_TICK
 RATE = 1000
 
 
@@ -41,6 +45,13 @@ def synth_tick(k: int, rnd=random.random) -> tuple:
 
 
 CAN_DATA = [bytes(random.getrandbits(8) for _ in range(8)) for _ in range(64)]
+
+
+def put_tick(rec: Recorder, ch, t_ns: int, s: tuple, k: int) -> None:
+    rec.put(ch[0], t_ns, s)
+    for j in range(RX_PER_TICK):
+        rec.put(ch[1], t_ns, (s[0], 0x40 + j, False, CAN_DATA[(k + j) & 63]))
+    rec.put_many(ch[2], t_ns, [(s[0], 0x10 + j, False, CAN_DATA[(k + 7 * j) & 63]) for j in range(TX_PER_TICK)])
 
 
 def register_all(rec: Recorder):
@@ -70,9 +81,7 @@ def paced_loop(rec: Recorder | None, seconds: float):
         if rec:
             s = snaps[k % 1000]
             a = time.perf_counter_ns()
-            rec.put(ch[0], deadline, s)
-            for j in range(CAN_PER_TICK):
-                rec.put(ch[1 + (j & 1)], deadline, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+            put_tick(rec, ch, deadline, s, k)
             put_ns.append((time.perf_counter_ns() - a) / 1e3)
             rec.open_window(deadline + 1_000_000)   # as rtctl run: the writer works between ticks
     return put_ns, late
@@ -86,12 +95,10 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
     a = time.perf_counter()
     for k, s in enumerate(snaps):
         t = k * 1_000_000
-        rec.put(ch[0], t, s)
-        for j in range(CAN_PER_TICK):
-            rec.put(ch[1 + (j & 1)], t, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+        put_tick(rec, ch, t, s, k)
     rec.close()
     dt = time.perf_counter() - a
-    return ticks * (1 + CAN_PER_TICK) / dt, os.path.getsize(path)
+    return ticks * RECORDS_PER_TICK / dt, os.path.getsize(path)
 
 
 def generate_log(path: str, minutes: float) -> int:
@@ -105,9 +112,7 @@ def generate_log(path: str, minutes: float) -> int:
     for k in range(n):
         s = synth_tick(k, rnd)
         t = k * 1_000_000
-        rec.put(ch[0], t, s)
-        for j in range(CAN_PER_TICK):
-            rec.put(ch[1 + (j & 1)], t, (s[0], 0x100 + j, False, CAN_DATA[(k + j) & 63]))
+        put_tick(rec, ch, t, s, k)
         if k % 60000 == 0:
             rec.put(ev, t, log_message(t, "INFO", f"minute {k // 60000}"))
     rec.close()
@@ -142,16 +147,17 @@ def main(argv=None) -> int:
         for name, late in (("without recorder", late0), ("with recorder   ", late1)):
             lines.append(f"    rep {rep + 1} wake lateness {name}: p50 {_pct(late, 50):.0f} us, "
                          f"p99 {_pct(late, 99):.0f} us, p99.9 {_pct(late, 99.9):.0f} us, max {max(late):.0f} us")
-    print(f"[1] put per tick (1 tick + {CAN_PER_TICK} CAN records = {1 + CAN_PER_TICK} puts), writer thread "
+    print(f"[1] hand-off per tick (1 tick + {RX_PER_TICK} received frames, 1 put each, + {TX_PER_TICK} sent frames "
+          f"in one put_many), writer thread "
           f"running, {len(put_us)} ticks: p50 {_pct(put_us, 50):.1f} us, p99 {_pct(put_us, 99):.1f} us, "
           f"max {max(put_us):.1f} us; dropped {dropped}")
     print("\n".join(lines))
 
     rate, size = writer_rate(os.path.join(tmp, "rate.mcap"), 20000)
-    need = RATE * (1 + CAN_PER_TICK)
+    need = RATE * RECORDS_PER_TICK
     print(f"[2] writer sustained {rate:,.0f} records/s vs {need:,} records/s at 1 kHz "
           f"-> headroom x{rate / need:.1f} (writer CPU {need / rate * 100:.1f} % of a core at 1 kHz)")
-    print(f"[3] {size / 20000:.0f} bytes per tick on disk (tick + {CAN_PER_TICK} CAN frames, zstd chunks)")
+    print(f"[3] {size / 20000:.0f} bytes per tick on disk (tick + {RX_PER_TICK + TX_PER_TICK} CAN frames, zstd chunks)")
 
     path = os.path.join(tmp, "ten_minutes.mcap")
     a = time.perf_counter()
