@@ -33,8 +33,8 @@ Why it is built this way:
   records of 0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
   closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
   real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~170 us of GIL, ~250 kB/min at
-  500 Hz), closed by the mcap writer as they fill, and starts a timed flush only with
-  ``flush_reserve_us`` of its window left.
+  500 Hz), and closes a chunk (when full or on time) itself, only at a window's start or with
+  ``flush_reserve_us`` of the window left; mcap's own size limit, twice that, is a backstop.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -155,7 +155,11 @@ class Recorder:
         self._file = open(self.path, "wb")
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
         # GIL that the tick needs; chunk indexes (time ranges) remain, readers scan chunks.
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+        # The writer closes chunks itself at ``chunk_size`` (at a moment of its choosing: inside
+        # a window with time left); mcap's own size limit, twice that, is only a backstop.
+        self._chunk_target = int(chunk_size)
+        self._pending = 0                   # bytes in the open chunk
+        self._w = Writer(self._file, chunk_size=2 * int(chunk_size), compression=CompressionType.ZSTD,
                          index_types=IndexType.ALL & ~IndexType.MESSAGE)
         self._w.start(profile=profile, library="rtctl.recorder")
         for name, data in (metadata or {}).items():
@@ -261,7 +265,7 @@ class Recorder:
             return False
         with self._lock:
             ok = self._write(ch, log_time_ns, obj)
-            if time.monotonic() >= self._next_flush:
+            if self._flush_due():
                 self._flush()
         return ok
 
@@ -281,6 +285,7 @@ class Recorder:
             cid, encode = self._channels[ch]
             data = dumps(encode(obj) if encode is not None else obj)
             self._w.add_message(channel_id=cid, log_time=t, data=data, publish_time=t)
+            self._pending += len(data)
         except Exception as e:  # a bad record must not kill the recorder
             self.write_errors += 1
             self.last_error = f"{type(e).__name__}: {e}"
@@ -305,7 +310,11 @@ class Recorder:
 
     def _flush(self) -> None:
         self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
+        self._pending = 0
         self._next_flush = time.monotonic() + self._flush_every
+
+    def _flush_due(self) -> bool:
+        return self._pending >= self._chunk_target or time.monotonic() >= self._next_flush
 
     def open_window(self, wake_ns: int) -> None:
         """The tick is done: the writer may work until ``guard_us`` before ``wake_ns``
@@ -336,11 +345,14 @@ class Recorder:
                                 write(*popleft())
                     elif self._stop:
                         break
-                    if time.monotonic() >= self._next_flush:
+                    if self._flush_due():
                         with self._lock:
                             self._flush()
                     sleep(0.0002 if n > batch else 0.002)
                     continue
+                if clock() < end - self._flush_reserve and self._flush_due():
+                    with self._lock:    # first, while the window has the most time left
+                        self._flush()
                 k = 0
                 while q and clock() < end:
                     with self._lock:
@@ -348,7 +360,7 @@ class Recorder:
                     k += 1
                     if k % 4 == 0:
                         sleep(0)        # hand the GIL to a tick that is waiting for it
-                if clock() < end - self._flush_reserve and time.monotonic() >= self._next_flush:
+                if clock() < end - self._flush_reserve and self._flush_due():
                     with self._lock:
                         self._flush()
                 if clock() >= end:      # this window is over: wait for the next one
