@@ -1,5 +1,6 @@
 """The fixed-rate loop's helpers: receiving frames between ticks (SlackReceiver) and the loop itself."""
 import itertools
+import threading
 import time
 
 import can
@@ -70,15 +71,27 @@ class CountingNode:
 
 
 def test_fixed_rate_loop_receives_between_ticks_and_keeps_every_frame():
+    """10 frames wait before the start (the first tick reads them itself); 40 more arrive while
+    the loop runs, almost all of them inside the windows between ticks (10 ms period, the
+    window ends 100 us before each wake-up)."""
     peer, bus = pair()
     node = CountingNode()
-    for i in range(50):
+    for i in range(10):
         peer.send(frame(i))
+
+    def later():
+        for i in range(10, 50):
+            time.sleep(0.004)
+            peer.send(frame(i))
+    sender = threading.Thread(target=later)
+    sender.start()
     try:
-        stats = run_fixed_rate(node, bus, 0.01, 0.3, rx_in_slack=True)
+        stats = run_fixed_rate(node, bus, 0.01, 0.5, rx_in_slack=True)
     finally:
+        sender.join()
         peer.shutdown()
         bus.shutdown()
-    assert 10 <= node.ticks + stats["overruns"] <= 40          # 30 periods, generous bounds
-    assert node.frames == list(range(50))
+    assert 15 <= node.ticks + stats["overruns"] <= 70          # 50 periods, generous bounds
+    assert node.frames == list(range(50))                      # every frame, in order
     assert stats["rx_frames"]["in_slack"] + stats["rx_frames"]["in_tick"] == 50
+    assert stats["rx_frames"]["in_slack"] >= 20                 # taken off the bus between ticks
