@@ -121,7 +121,12 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
     res["cyclictest_1k_late_over_1ms"] = sum(v > 1000 for v in ct1)
     res["overruns_500"] = st2["overruns"]
     res["cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct2)
-    res["overrun_ticks_500"] = sum(1 for a, b in zip(late2, comp2) if a + b > 2000)
+    over = [(a, b) for a, b in zip(late2, comp2) if a + b > 2000]
+    res["overrun_ticks_500"] = len(over)
+    # what made them late: the wake-up itself (the VM did not run us) or a stall inside the tick
+    res["overrun_ticks_500_late_wake"] = sum(a > 1000 for a, _ in over)
+    res["overrun_ticks_500_long_tick"] = sum(b > 1000 for _, b in over)
+    res["overrun_500_longest_us"] = max((a + b for a, b in over), default=0.0)
     res["beside_overruns_500"] = st3["overruns"]
     res["beside_cyclictest_500_us"] = dist(ct3)
     res["beside_cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct3)
@@ -144,6 +149,9 @@ def print_session(res: dict, seconds: float) -> None:
     print(f"1 kHz: overruns {res['overruns_1k']}, cyclictest wake-ups later than 1 ms: {res['cyclictest_1k_late_over_1ms']}")
     print(f"500 Hz: overruns {res['overruns_500']} (deadlines skipped, in {res['overrun_ticks_500']} ticks that ended "
           f"after the next deadline), cyclictest wake-ups later than 2 ms: {res['cyclictest_500_late_over_2ms']}")
+    print(f"  of those ticks {res['overrun_ticks_500_late_wake']} woke more than 1 ms late and "
+          f"{res['overrun_ticks_500_long_tick']} computed for more than 1 ms (stalled inside the tick); "
+          f"the longest ended {res['overrun_500_longest_us'] / 1000:.1f} ms after its deadline")
     b = res["beside_cyclictest_500_us"]
     print(f"500 Hz with cyclictest -i 2000 running beside it: overruns {res['beside_overruns_500']}, cyclictest "
           f"wake-ups later than 2 ms {res['beside_cyclictest_500_late_over_2ms']} of {b['n']} "

@@ -88,20 +88,22 @@ def main(argv=None):
         transports.append("socketcan")
     res = {t: measure(t, args.frames) for t in transports}
     base = res["udp_multicast"]["send_us"]["p50"] + res["udp_multicast"]["recv_us"]["p50"]
+    base_tick = res["udp_multicast"]["tick_transport_p50_us"]
     for r in res.values():
         r["send_recv_ratio_to_udp"] = (r["send_us"]["p50"] + r["recv_us"]["p50"]) / base
+        r["tick_ratio_to_udp"] = r["tick_transport_p50_us"] / base_tick
     if args.json:
         print(json.dumps(res))
         return
     print(f"python-can {can.__version__}, {args.frames} frames per transport, same run (us per call)")
-    print("| transport | send p50 | send p99 | recv p50 | recv p99 | own echo p50 | send+recv vs udp | one tick's frames, p50 |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| transport | send p50 | send p99 | recv p50 | recv p99 | own echo p50 | send+recv vs udp | one tick's frames, p50 | tick vs udp |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for t, r in res.items():
         e = r.get("own_echo_recv_us")
         echo = f"{e['p50']:.1f}" if e else "-"
         print(f"| {t} | {r['send_us']['p50']:.1f} | {r['send_us']['p99']:.1f} | {r['recv_us']['p50']:.1f} | "
               f"{r['recv_us']['p99']:.1f} | {echo} | {r['send_recv_ratio_to_udp']:.2f} | "
-              f"{r['tick_transport_p50_us']:.0f} |")
+              f"{r['tick_transport_p50_us']:.0f} | {r['tick_ratio_to_udp']:.2f} |")
 
 
 if __name__ == "__main__":
