@@ -122,12 +122,16 @@ def test_rows_are_the_scenario_summaries(smoke, local_rows):
     assert any(r["diverged"] for r in local_rows) and math.isinf(next(r for r in local_rows if r["diverged"])["rms_error_m"])
 
 
-def test_dask_cluster_gives_the_local_table(smoke, local_rows):
+def test_dask_cluster_gives_the_local_table(smoke, local_rows, monkeypatch):
     distributed = pytest.importorskip("distributed")
     s, pts = smoke
+
+    def no_local_pool(*a, **kw):
+        raise AssertionError("ran on the local pool, not on the cluster")
+    monkeypatch.setattr(sw.cf, "ProcessPoolExecutor", no_local_pool)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
-        rows = sw.execute(s, pts, scheduler=cluster.scheduler_address)
+        rows = sw.execute(s, pts, workers=2, scheduler=cluster.scheduler_address)
     assert sw.comparable(rows) == sw.comparable(local_rows)
     assert sw.markdown_table(rows, s.heatmap) == sw.markdown_table(local_rows, s.heatmap)
 
@@ -152,17 +156,19 @@ def test_outputs(smoke, local_rows, tmp_path):
     table = (tmp_path / "table.md").read_text()
     lines = table.splitlines()
     assert lines[0] == "| delay (s) | peak noise (m) | paper RMS (m) | paper max (m) | enhanced RMS (m) | enhanced max (m) |"
-    assert len([ln for ln in lines if ln.startswith("| 0")]) == 4 and "diverged" in table
+    body = [ln for ln in lines if ln.startswith("| 0")]
+    assert len(body) == 4
+    assert any("| diverged |" in ln or " div) |" in ln for ln in body)     # the diverged runs are marked in their cells
     assert summary["points"] == 8 and summary["failed"] == 0 and len(summary["cells"]) == 8
 
 
 def test_cli_json_and_table(tmp_path):
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "rtctl.cli.main", "sweep", str(SMOKE), "--set", "duration_s=4",
+        return subprocess.run([sys.executable, "-m", "rtctl.cli.main", "sweep", str(SMOKE),
                                "--workers", "2", *args], capture_output=True, text=True, cwd=ROOT, timeout=120)
     r = cli("--out", str(tmp_path / "a"), "--json")
-    assert r.returncode == 0, r.stderr          # diverged points are results, not failures
     out = json.loads(r.stdout)
+    assert out["diverged"] > 0 and r.returncode == 0, r.stderr   # diverged points are results, not failures
     assert out["points"] == 8 and out["failed"] == 0 and out["out"] == str(tmp_path / "a")
     assert {c["by"] for c in out["cells"]} == {"paper", "enhanced"}
     r = cli("--out", str(tmp_path / "b"), "--no-plots")
