@@ -68,9 +68,17 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     assert all(m["wake_lateness_s"] is not None and m["compute_s"] is not None for m in running)
     late = sorted(m["wake_lateness_s"] for m in running)
     assert late[len(late) // 2] < 0.002          # generous: the median wake-up within a period
-    # the controller's own overrun count goes out in its status frames, as the log shows
+    # the controller's own overrun count goes out in its status frames (saturating at 255) and
+    # into the log; the last frame can only miss an overrun of the very last tick
     stats = [m for _, m in messages(run.ctl_log, "/rtctl/stats")]
     assert stats[-1].get("overruns") == ctl["overruns"]
+    from rtctl.can.codec import Codec, CtrlStatus
+    codec = Codec.from_dbc()
+    status_id = codec.frame_id("CtrlStatus")
+    sent = [CtrlStatus(*codec.decode(m["id"], bytes.fromhex(m["data"]))[2]).overruns
+            for _, m in messages(run.ctl_log, "/can/tx") if m["id"] == status_id]
+    assert len(sent) > 4000 and sent == sorted(sent)
+    assert min(ctl["overruns"], 255) - 3 <= sent[-1] <= min(ctl["overruns"], 255)
     errors = [m["error"]["pos_norm"] for m in running[-1000:]]
     assert max(errors) < 0.3
 
@@ -205,9 +213,9 @@ def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(
         run.kill()
     from hil import _last_json
     sim = _last_json(sim_out, "")
-    trip = sim["watchdog_trips"][0]
+    trip = sim["watchdog_trips"][-1]        # the kill's (a real-time hiccup may have tripped it before)
     dt = trip["t_zero_torque"] - trip["t_last_command"]
-    assert 0 < dt <= 0.05 + 0.006           # watchdog 50 ms, checked on the 2 ms ticks (+ one late wake-up)
+    assert 0.05 - 1e-6 <= dt <= 0.05 + 0.006   # watchdog 50 ms, checked on the 2 ms ticks (+ one late wake-up)
     truth = [m for _, m in messages(run.sim_log, "/sim/truth") if m["t"] > trip["t_zero_torque"] + 0.003]
     assert truth and all(v == 0.0 for m in truth for v in m["applied_torque"])
 
