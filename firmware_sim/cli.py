@@ -12,32 +12,21 @@ object with ``--json``), diagnostics to stderr.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import signal
 import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # before numpy loads; see rtctl/cli/main.py
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+from rtctl.cli.common import add_scenario_arguments, print_summary, scenario_path  # noqa: E402
+
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
-
-
-def scenario_path(name: str) -> Path:
-    p = Path(name)
-    if p.exists() or p.suffix in (".yaml", ".yml"):
-        return p
-    return CONFIG_DIR / "scenarios" / f"{name}.yaml"
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="firmware-sim", description="Simulated ATRV-2 drives and estimator on CAN")
-    p.add_argument("scenario", help="scenario YAML or a shipped scenario's name (e.g. paper, faults/freeze)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="dotted override, e.g. --set bus.extra.port=43114 (repeatable)")
+    add_scenario_arguments(p)
     p.add_argument("--interface", help="python-can interface (overrides bus.interface)")
     p.add_argument("--channel", help="bus channel (overrides bus.channel)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
@@ -49,35 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def bus_config(scenario, interface: str | None, channel: str | None):
-    from rtctl.can.bus import scenario_bus_config
-    return scenario_bus_config(scenario.bus, interface, channel)
-
-
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_clean(x) for x in v]
-    return v
-
-
-def print_summary(summary: dict, as_json: bool) -> None:
-    if as_json:
-        print(json.dumps(_clean(summary)), flush=True)
-        return
-    width = max(map(len, summary))
-    for k, v in summary.items():
-        shown = f"{v:.4f}" if isinstance(v, float) else json.dumps(_clean(v)) if isinstance(v, (dict, list)) else v
-        print(f"{k:<{width}}  {shown}")
-    sys.stdout.flush()
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from rtctl.can.bus import BusConfigError, make_node
+    from rtctl.can.bus import BusConfigError, make_node, scenario_bus_config
     from rtctl.can.codec import Codec
     from rtctl.config import load_scenario
     from rtctl.configio import ConfigError
@@ -90,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         scenario = load_scenario(scenario_path(args.scenario), args.overrides)
-        cfg = bus_config(scenario, args.interface, args.channel)
+        cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     except (ConfigError, BusConfigError) as exc:
         return fail(str(exc))
     for w in scenario.warnings:

@@ -47,8 +47,10 @@ import can
 from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource,
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
+from rtctl.flightlog import NS
 from rtctl.loop import sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
+from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
 from rtctl.trajectory import make_trajectory
 
@@ -56,8 +58,6 @@ from .events import EventSchedule, PatchedTerrain, describe
 from .plant import make_plant
 from .sensors import EstimateStream, RawSensors
 
-NS = 1_000_000_000
-DIVERGED_M = 5.0            # as rtctl.sim: a D error beyond this marks the run as diverged
 STALE_SET = "stale_set"     # extra reject reason: a complete torque set whose Tick is not newer
 TICK_MOD = 1 << 32
 MAX_SYNC_PERIOD = 0.065535  # Sync.Period range in the DBC
@@ -76,7 +76,7 @@ class FirmwareNode:
     whole tick at a deadline. :meth:`summary` gives the numbers of the run.
     """
 
-    def __init__(self, scenario: Scenario, can_node, recorder=None, mode: str = "lockstep"):
+    def __init__(self, scenario: Scenario, can_node, mode: str = "lockstep"):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be 'lockstep' or 'realtime', got {mode!r}")
         self.sc, self.mode, self.node = scenario, mode, can_node
@@ -144,8 +144,6 @@ class FirmwareNode:
         self.peak = [0.0, 0.0, 0.0, 0.0]
         self.diverged = False
         self.rec = None
-        if recorder is not None:
-            self.set_recorder(recorder)
 
     # ------------------------------------------------------------------ recorder
     def set_recorder(self, rec, now: float = 0.0) -> None:

@@ -63,7 +63,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
     ctrl, plant, traj, terrain = build(scenario)
     if wire:
         from .can.wire import WireModel
-        wire = WireModel()
+    wire_model = WireModel() if wire else None
     T = scenario.controller.period
     n = int(round(scenario.duration_s / T))
     d0 = scenario.controller.d0
@@ -95,7 +95,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
         else:
             m = sensors.update(t, x)
             if m is not None:
-                ctrl.observe(*(wire.estimate(*m) if wire else m))
+                ctrl.observe(*(wire_model.estimate(*m) if wire_model else m))
         # Until the first estimate arrives the controller commands zero torque (WAIT_ESTIMATE,
         # as rtctl run does): with a delayed estimator the robot coasts for the delay.
         est = ctrl.state()
@@ -132,7 +132,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
             ts.append(t)
             errs.append(e)
             path.append((zx, zy))
-        plant.step(wire.torques(k, mt) if wire else mt, T)
+        plant.step(wire_model.torques(k, mt) if wire_model else mt, T)
         off_terrain += not plant.on_terrain
     ticks = k + 1 if n else 0
     rms = math.sqrt(sq_sum / n_settled) if n_settled else math.nan

@@ -11,7 +11,6 @@ These need vcan0: natively, or inside the VM of tools/vcan_qemu.sh (CI runs them
 import shutil
 import subprocess
 import textwrap
-import time
 
 import can
 import cantools

@@ -6,7 +6,7 @@ heading wrap, same measurement-time resolution.
 """
 from __future__ import annotations
 
-from .codec import Codec, Estimate, EstimateAssembler, TORQUE_MESSAGES, Transmitter
+from .codec import Codec, ControllerState, Estimate, EstimateAssembler, Transmitter
 
 
 class WireModel:
@@ -15,7 +15,6 @@ class WireModel:
         self.tx = Transmitter(self.codec)
         self.assembler = EstimateAssembler(self.codec)
         self.seq = 0
-        self._torque_ids = {self.codec.frame_id(n) for n in TORQUE_MESSAGES}
 
     def estimate(self, t_m: float, values):
         """(t_m, values) as the controller decodes them from the four estimate frames."""
@@ -28,8 +27,5 @@ class WireModel:
 
     def torques(self, tick: int, motor_torque) -> list:
         """The four motor torques as the drives decode them."""
-        out = []
-        for cid, data in self.tx.tick_frames(tick, motor_torque, 2):
-            if cid in self._torque_ids:
-                out.append(self.codec.decode(cid, data)[2][2])
-        return out
+        frames = self.tx.tick_frames(tick, motor_torque, ControllerState.RUNNING)[:4]   # then CtrlStatus
+        return [self.codec.decode(cid, data)[2][2] for cid, data in frames]

@@ -36,17 +36,23 @@ def load(args):
 
 
 def _clean(v):
+    """NaN -> None (JSON null), inside dicts and lists too; infinities stay (a diverged run)."""
     if isinstance(v, float) and not math.isfinite(v):
         return None if math.isnan(v) else v
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
     return v
 
 
 def print_summary(summary: dict, as_json: bool, warnings=()) -> None:
+    """One JSON object (``as_json``), or aligned ``key  value`` lines."""
     if as_json:
-        out = {k: _clean(v) for k, v in summary.items()}
+        out = _clean(summary)
         if warnings:
             out["warnings"] = list(warnings)
-        print(json.dumps(out, allow_nan=True))
+        print(json.dumps(out, allow_nan=True), flush=True)
         return
     for w in warnings:
         print(f"warning: {w}")
@@ -54,6 +60,9 @@ def print_summary(summary: dict, as_json: bool, warnings=()) -> None:
     for k, v in summary.items():
         if isinstance(v, float):
             v = f"{v:.4f}"
+        elif isinstance(v, dict) or isinstance(v, list) and any(isinstance(x, (dict, list)) for x in v):
+            v = json.dumps(_clean(v))
         elif isinstance(v, list):
             v = ", ".join(f"{x:.1f}" if isinstance(x, float) else str(x) for x in v)
         print(f"{k:<{width}}  {v}")
+    sys.stdout.flush()
