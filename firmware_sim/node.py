@@ -58,8 +58,6 @@ from .events import EventSchedule, PatchedTerrain, describe
 from .plant import make_plant
 from .sensors import EstimateStream, RawSensors
 
-STALE_SET = "stale_set"     # extra reject reason: a complete torque set whose Tick is not newer
-TICK_MOD = 1 << 32
 MAX_SYNC_PERIOD = 0.065535  # Sync.Period range in the DBC
 
 
@@ -81,7 +79,8 @@ class FirmwareNode:
             raise ValueError(f"mode must be 'lockstep' or 'realtime', got {mode!r}")
         self.sc, self.mode, self.node = scenario, mode, can_node
         self.codec, self.tx, self.validator = can_node.codec, can_node.tx, can_node.validator
-        self.assembler = TorqueAssembler(self.codec)
+        # only an advancing Tick: a sender stuck on an old set must not feed the watchdog
+        self.assembler = TorqueAssembler(self.codec, resync=None)
         self.T = scenario.controller.period
         if self.T > MAX_SYNC_PERIOD:
             raise ValueError(f"controller.rate_hz = {scenario.controller.rate_hz}: the Sync frame's Period "
@@ -109,7 +108,6 @@ class FirmwareNode:
         self.cmd = (0.0, 0.0, 0.0, 0.0)
         self.enable = (0, 0, 0, 0)
         self.enabled = False         # a set with Enable=1 has arrived: the plant runs
-        self.last_tick: int | None = None
         self.t_last_cmd: float | None = None   # bus time of the last fresh set
         self.watchdog = False
         self.estop = False
@@ -135,7 +133,6 @@ class FirmwareNode:
         self.frames_rx = self.frames_tx = self.discarded = self.foreign = 0
         self.corrupted = self.replayed = self.tx_errors = self.encode_errors = 0
         self.sets_applied = 0
-        self.extra_rejects = {STALE_SET: 0}
         self.overruns = self.lockstep_timeouts = 0
         self.max_lateness_s = 0.0
         # tracking numbers, as rtctl.sim
@@ -214,11 +211,8 @@ class FirmwareNode:
             self.answered = tick
 
     def _command(self, s, now: float) -> None:
-        """A complete, validated set: apply it if its Tick is newer than the last one."""
-        if self.last_tick is not None and not 0 < (s.tick - self.last_tick) % TICK_MOD < TICK_MOD // 2:
-            self.extra_rejects[STALE_SET] += 1
-            return
-        self.last_tick, self.t_last_cmd = s.tick, now
+        """A complete, validated set with a newer Tick (the assembler dropped the stale ones)."""
+        self.t_last_cmd = now
         self.cmd, self.enable = s.torque, s.enable
         self.sets_applied += 1
         self._answer(s.tick)
@@ -286,7 +280,7 @@ class FirmwareNode:
         sat = [int(run and bool(e) and abs(c) > lim) for c, e in zip(self.cmd, self.enable)]
         fault = DriveFault.ESTOP if self.estop else DriveFault.COMMAND_TIMEOUT if self.watchdog else DriveFault.NONE
         return DriveStatus(*sat, ap[0] + ap[3], ap[1] + ap[2], int(self.watchdog), int(run and any(self.enable)),
-                           int(self.estop), int(fault), (self.last_tick or 0) & 0xFF)
+                           int(self.estop), int(fault), (self.assembler.newest or 0) & 0xFF)
 
     def _send_status(self) -> None:
         if self.k % self.status_every == 0:
@@ -363,7 +357,7 @@ class FirmwareNode:
         self.plant.motor_gain[:] = gains
         if start and e.kind == "estop":
             self._send((self.tx.frame("EStop", (int(EStopSource.SIM), int(FaultCode.OPERATOR),
-                                                (self.last_tick or 0) % TICK_MOD)),))
+                                                self.assembler.newest or 0)),))
             self._latch_estop(self.now, "scripted e-stop sent by the simulator")
 
     def lockstep_begin(self, k: int) -> None:
@@ -463,7 +457,8 @@ class FirmwareNode:
     # ------------------------------------------------------------------ results
     def rejects(self) -> dict:
         out = {k: v for k, v in self.validator.rejects.items() if v}
-        out.update({k: v for k, v in self.extra_rejects.items() if v})
+        if self.assembler.stale:    # complete, valid sets whose Tick was not newer
+            out["stale_set"] = self.assembler.stale
         return out
 
     def summary(self, ended: str = "complete") -> dict:

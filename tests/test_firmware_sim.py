@@ -202,13 +202,13 @@ def test_repeated_replayed_and_stale_sets_do_not_feed_the_watchdog(rig):
     r.tick(k)                                 # a fresh set clears it
     t_fresh, applied = k * T, r.node.sets_applied
     # fresh counters, but the Tick of an old set: complete and valid, yet stale
-    k = until_trip(k + 1, lambda: r.ctl.tx.tick_frames(5, (20.0,) * 4, ControllerState.RUNNING)[:4])
+    k0 = k + 1
+    k = until_trip(k0, lambda: r.ctl.tx.tick_frames(5, (20.0,) * 4, ControllerState.RUNNING)[:4])
     trip = r.node.trips[-1]
     assert trip["t_last_command"] == pytest.approx(t_fresh)
     assert trip["t_zero_torque"] - trip["t_last_command"] <= WATCHDOG + 1e-9
-    # the assembler drops most of them; every third it takes as a restarted sender, and the
-    # drives' own Tick check rejects those
-    assert r.node.sets_applied == applied and r.node.rejects()["stale_set"] >= 1
+    # every one of them dropped as stale (the drives' assembler never resyncs to an old Tick)
+    assert r.node.sets_applied == applied and r.node.rejects()["stale_set"] == k - k0
 
 
 def test_bad_frames_are_rejected_and_counted_never_crash(rig, codec):

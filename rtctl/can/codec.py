@@ -522,12 +522,14 @@ class _SetAssembler:
 
     Sets complete in arrival order; a set older than the newest emitted one (modular key
     comparison) is dropped as stale, unless ``resync`` stale sets come in a row (the sender
-    restarted), which then are taken as the new sequence. At most ``window`` incomplete sets
-    are kept; the oldest is dropped first (a set that lost a frame never completes).
+    restarted), which then are taken as the new sequence; ``resync=None`` never does (the
+    drives: a sender stuck on one key must not feed their watchdog). At most ``window``
+    incomplete sets are kept; the oldest is dropped first (a set that lost a frame never
+    completes). ``stale`` counts the dropped stale sets, ``newest`` is the newest key emitted.
     """
 
     def __init__(self, codec: Codec, members: Sequence[str], key_field: str, modulo: int,
-                 window: int = 4, resync: int = 3):
+                 window: int = 4, resync: int | None = 3):
         self._slot = {n: i for i, n in enumerate(members)}
         self._key_pos = {n: codec.fields(n).index(key_field) for n in members}
         self._n = len(members)
@@ -541,6 +543,10 @@ class _SetAssembler:
         self._pending.clear()
         self._newest = None
         self._stale_run = 0
+
+    @property
+    def newest(self) -> int | None:
+        return self._newest
 
     def _feed(self, name: str, values: tuple) -> list | None:
         slot = self._slot.get(name)
@@ -560,7 +566,7 @@ class _SetAssembler:
         if newest is not None and not 0 < (key - newest) % self._modulo < self._modulo // 2:
             self.stale += 1
             self._stale_run += 1
-            if self._stale_run < self._resync:
+            if self._resync is None or self._stale_run < self._resync:
                 return None
         self._stale_run = 0
         self._newest = key
@@ -600,8 +606,8 @@ class EstimateAssembler(_SetAssembler):
 class TorqueAssembler(_SetAssembler):
     """Firmware side: ``feed`` returns a :class:`TorqueSet` once TorqueCmd1..4 of one tick are in."""
 
-    def __init__(self, codec: Codec, window: int = 4):
-        super().__init__(codec, TORQUE_MESSAGES, "Tick", 1 << 32, window)
+    def __init__(self, codec: Codec, window: int = 4, resync: int | None = 3):
+        super().__init__(codec, TORQUE_MESSAGES, "Tick", 1 << 32, window, resync)
         self.latest: TorqueSet | None = None
 
     def feed(self, name: str, values: tuple) -> TorqueSet | None:
