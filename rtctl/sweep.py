@@ -14,7 +14,6 @@ import json
 import math
 import os
 import re
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -285,27 +284,6 @@ def run_point(job: tuple[int, str, tuple[str, ...]]) -> dict:
     return {"index": index, **summary, "error": err, "wall_s": round(time.perf_counter() - t0, 3)}
 
 
-class Progress:
-    """``[#####.....] 34/72 ETA 12 s`` on one line of stderr."""
-
-    def __init__(self, total: int, enabled: bool, stream=None, width: int = 30):
-        self.total, self.enabled, self.stream, self.width = total, enabled, stream or sys.stderr, width
-        self.t0 = time.monotonic()
-
-    def __call__(self, done: int) -> None:
-        if not self.enabled:
-            return
-        elapsed = time.monotonic() - self.t0
-        fill = self.width * done // max(self.total, 1)
-        eta = f"ETA {elapsed / done * (self.total - done):.0f} s" if done else "ETA ?"
-        if done == self.total:
-            eta = f"done in {elapsed:.0f} s"
-        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} {eta}   ")
-        if done == self.total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
 def execute(sweep: Sweep, pts: list[Point], workers: int | None = None, scheduler: str | None = None,
             progress: Callable[[int], None] = lambda done: None) -> list[dict]:
     """Run every point on a local process pool, or on the Dask cluster at ``scheduler``; rows by index."""
@@ -502,12 +480,13 @@ def write_outputs(sweep: Sweep, rows: list[dict], out: Path, wall_s: float, plot
     table = markdown_table(rows, sweep.heatmap, sweep.axis_names)
     (out / "table.md").write_text(table)
     files = [out / "results.csv", out / "results.json", out / "table.md"]
+    warnings = []
     if plots and sweep.heatmap is not None:
         try:
             files += heatmaps(rows, sweep.heatmap, out, sweep.name, grid=sweep.mode == "grid")
         except ImportError:
-            print("warning: matplotlib is not installed: no heatmaps (pip install 'rtctl[sweep]')", file=sys.stderr)
-    summary = {"name": sweep.name, "out": str(out), "points": len(rows),
+            warnings.append("matplotlib is not installed: no heatmaps (pip install 'rtctl[sweep]')")
+    summary = {"name": sweep.name, "out": str(out), "points": len(rows), "warnings": warnings,
                "diverged": sum(1 for r in rows if r.get("diverged")), "failed": sum(1 for r in rows if r["error"]),
                "wall_s": round(wall_s, 2), "files": [str(p) for p in files]}
     if sweep.heatmap is not None:

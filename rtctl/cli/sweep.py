@@ -15,6 +15,27 @@ from ..configio import ConfigError
 from .common import add_scenario_arguments
 
 
+class Progress:
+    """``[#####.....] 34/72 ETA 12 s`` on one line of stderr."""
+
+    def __init__(self, total: int, enabled: bool, stream=None, width: int = 30):
+        self.total, self.enabled, self.stream, self.width = total, enabled, stream or sys.stderr, width
+        self.t0 = time.monotonic()
+
+    def __call__(self, done: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.monotonic() - self.t0
+        fill = self.width * done // max(self.total, 1)
+        eta = f"ETA {elapsed / done * (self.total - done):.0f} s" if done else "ETA ?"
+        if done == self.total:
+            eta = f"done in {elapsed:.0f} s"
+        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} {eta}   ")
+        if done == self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("spec", help="sweep spec YAML (e.g. config/sweeps/paper-robustness.yaml)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-<name>/)")
@@ -45,7 +66,7 @@ def run(args) -> int:
         return 2
     for w in warnings:
         print(f"warning: {w} (every point)", file=sys.stderr)
-    progress = sw.Progress(len(pts), args.progress or sys.stderr.isatty())
+    progress = Progress(len(pts), args.progress or sys.stderr.isatty())
     t0 = time.perf_counter()
     try:
         rows = sw.execute(spec, pts, args.workers, args.scheduler, progress)
@@ -57,6 +78,8 @@ def run(args) -> int:
         return 1
     out = Path(args.out or f"sweep-{spec.name}")
     summary = sw.write_outputs(spec, rows, out, time.perf_counter() - t0, plots=not args.no_plots)
+    for w in summary["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     for r in rows:
         if r["error"]:
             print(f"error: point {r['index']}: {r['error']}", file=sys.stderr)
