@@ -17,6 +17,10 @@ from .variants import make_controller
 from .terrain import make_terrain
 from .trajectory import make_trajectory
 
+# the fields of SimResult.summary(), in order (also the sweep's result columns)
+SUMMARY_KEYS = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
+                "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks", "off_terrain_s",
+                "peak_per_motor_nm", "torque_step_rms_nm")
 DIVERGED_M = 5.0  # a D error beyond this ends the run as diverged
 
 
@@ -43,9 +47,7 @@ class SimResult:
     torque_step_rms_nm: float = math.nan
 
     def summary(self) -> dict:
-        keys = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
-                "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks", "off_terrain_s", "peak_per_motor_nm", "torque_step_rms_nm")
-        return {k: getattr(self, k) for k in keys}
+        return {k: getattr(self, k) for k in SUMMARY_KEYS}
 
 
 def build(scenario: Scenario):

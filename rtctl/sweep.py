@@ -22,6 +22,7 @@ from typing import Any, Callable, Literal
 import yaml
 
 from .configio import ConfigError, FieldError, Sources, build_dataclass, error, load_yaml
+from .sim import SUMMARY_KEYS
 
 # Convenience axes: one name in the spec, several scenario keys (set to the same value).
 CONVENIENCE = {
@@ -39,8 +40,7 @@ _KIND = {"delay_s": "number", "noise_peak_m": "number", "noise_sigma_m": "number
          "rate_hz": "number", "seed": "integer", "variant": "string", "trajectory": "string"}
 NUMERIC = ("rms_error_m", "max_error_m", "final_error_m", "peak_motor_torque_nm", "saturation_fraction",
            "off_terrain_s", "torque_step_rms_nm")
-SUMMARY = ("scenario", "duration_s", "rate_hz", "settle_s", *NUMERIC[:5], "diverged", "ticks", "off_terrain_s",
-           "peak_per_motor_nm", "torque_step_rms_nm")
+SUMMARY = SUMMARY_KEYS
 _DOTTED = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 LABELS = {"delay_s": "delay (s)", "noise_peak_m": "peak noise (m)", "noise_sigma_m": "noise sigma (m)",
           "soil_scale": "soil scale", "rms_error_m": "RMS (m)", "max_error_m": "max (m)"}
