@@ -2,7 +2,6 @@
 udp_multicast (interface-local ff11: group, hop_limit 0: nothing leaves the host)."""
 from __future__ import annotations
 
-import socket
 import uuid
 
 import can
@@ -12,22 +11,14 @@ from rtctl.can.bus import (HOST_LOCAL_GROUP, BusConfig, BusConfigError, CanNode,
                            make_bus, make_node)
 from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, TorqueAssembler
 
+from conftest import free_udp_port, unique_group
+
 TIMEOUT = 5.0  # generous: only bounds a failing test, never a measured quantity
 
 
 @pytest.fixture(scope="module")
 def codec():
     return Codec.from_dbc()
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
-        s.bind(("::", 0))
-        return s.getsockname()[1]
-
-
-def unique_group() -> str:
-    return "ff11::" + ":".join(f"{x:x}" for x in uuid.uuid4().fields[1:4])
 
 
 # ----------------------------------------------------------------------------- config

@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,7 +21,7 @@ import can
 import pytest
 from mcap.reader import make_reader
 
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, free_udp_port, unique_group
 from firmware_sim.node import FirmwareNode, MonotonicPacer, run_lockstep, run_realtime, wait_answer
 from rtctl.can.bus import BusConfig, CanNode, make_node
 from rtctl.can.codec import (Codec, ControllerState, DriveFault, DriveStatus, EStopSource, EstimateAssembler,
@@ -507,16 +506,6 @@ def test_fault_scenarios_load_with_an_expectation():
 
 
 # ----------------------------------------------------------------------------- subprocess
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
-        s.bind(("::", 0))
-        return s.getsockname()[1]
-
-
-def unique_group() -> str:
-    return "ff11::" + ":".join(f"{x:x}" for x in uuid.uuid4().fields[1:4])
-
 
 def firmware_sim_cmd():
     exe = Path(sys.executable).with_name("firmware-sim")
