@@ -539,18 +539,34 @@ def start_sim(group, port, *extra):
     return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-@pytest.mark.hil
-def test_subprocess_lockstep_over_udp_multicast(codec, tmp_path):
+@pytest.fixture
+def sim_beside_fake_controller(codec):
+    """A FakeController on a fresh group and port, and a starter for firmware-sim on the same
+    bus; whatever was started is killed and closed afterwards."""
     group, port = unique_group(), free_udp_port()
     ctl = FakeController(codec, group, port)
     ctl.start()
-    log = tmp_path / "truth.mcap"
-    p = start_sim(group, port, "--set", "duration_s=1", "--mode", "lockstep", "--log", str(log))
+    procs = []
+
+    def start(*extra):
+        procs.append(start_sim(group, port, *extra))
+        return procs[-1]
     try:
-        out, err = p.communicate(timeout=120)
+        yield ctl, start
     finally:
-        p.kill() if p.poll() is None else None
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
         ctl.close()
+
+
+@pytest.mark.hil
+def test_subprocess_lockstep_over_udp_multicast(sim_beside_fake_controller, tmp_path):
+    ctl, start = sim_beside_fake_controller
+    log = tmp_path / "truth.mcap"
+    p = start("--set", "duration_s=1", "--mode", "lockstep", "--log", str(log))
+    out, err = p.communicate(timeout=120)
     assert p.returncode == 0, err
     s = json.loads(out)
     assert s["ended"] == "complete" and s["mode"] == "lockstep" and s["ticks"] == 500
@@ -560,22 +576,16 @@ def test_subprocess_lockstep_over_udp_multicast(codec, tmp_path):
 
 
 @pytest.mark.hil
-def test_subprocess_sigterm_stops_cleanly(codec, tmp_path):
-    group, port = unique_group(), free_udp_port()
-    ctl = FakeController(codec, group, port)
-    ctl.start()
+def test_subprocess_sigterm_stops_cleanly(sim_beside_fake_controller, tmp_path):
+    ctl, start = sim_beside_fake_controller
     log = tmp_path / "truth.mcap"
-    p = start_sim(group, port, "--set", "duration_s=50", "--log", str(log))
-    try:
-        deadline = time.monotonic() + 60
-        while ctl.answered < 200:
-            assert time.monotonic() < deadline and p.poll() is None, p.stderr.read() if p.poll() is not None else ""
-            time.sleep(0.01)
-        p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=30)
-    finally:
-        p.kill() if p.poll() is None else None
-        ctl.close()
+    p = start("--set", "duration_s=50", "--log", str(log))
+    deadline = time.monotonic() + 60
+    while ctl.answered < 200:
+        assert time.monotonic() < deadline and p.poll() is None, p.stderr.read() if p.poll() is not None else ""
+        time.sleep(0.01)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=30)
     assert p.returncode == 0, err
     s = json.loads(out)
     assert s["ended"] == "signal" and 199 <= s["ticks"] < 25000   # tick 199 may be cut short
