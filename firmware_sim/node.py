@@ -48,7 +48,7 @@ from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveF
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import sleep_until
+from rtctl.loop import recv_polling, sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -498,17 +498,18 @@ def _enum(cls, v):
 # ---------------------------------------------------------------------- loops
 
 def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], bool] = lambda: False,
-                clock: Callable[[], float] = time.monotonic) -> bool:
+                clock: Callable[[], float] = time.monotonic, poll_s: float = 0.0) -> bool:
     """Lock-step: receive until the controller has answered tick k (its torque set or its
     CtrlStatus with Tick >= k), or ``timeout`` s of wall time passed. Frames are stamped with
-    the tick's bus time. Waits in slices of <= 50 ms so that a signal is seen."""
+    the tick's bus time. Waits in slices of <= 50 ms so that a signal is seen; ``poll_s``: poll
+    that long before each sleeping recv (rtctl.loop.recv_polling)."""
     deadline = clock() + timeout
     recv, now = node.node.bus.recv, node.now
     while node.answered < k:
         left = deadline - clock()
         if stop():
             return False
-        msg = recv(min(max(left, 0.0), 0.05))   # timeout 0 still takes what is queued
+        msg = recv_polling(recv, min(max(left, 0.0), 0.05), poll_s)   # timeout 0 still takes what is queued
         if msg is not None:
             node.receive(msg, now)
         elif left <= 0:
@@ -517,8 +518,8 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
 
 
 def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False, max_timeouts: int = 5,
-                 start_timeout: float = 30.0, clock: Callable[[], float] = time.monotonic) -> str:
-    """Ticks 0..N-1: Sync(k), wait for the answer, step. Returns why the run ended:
+                 start_timeout: float = 30.0, clock: Callable[[], float] = time.monotonic, poll_s: float = 0.0) -> str:
+    """Ticks 0..N-1: Sync(k), wait for the answer (polling ``poll_s`` first), step. Returns why the run ended:
     "complete", "signal", "start_timeout" (no controller ever answered Sync 0),
     "lockstep_timeout" (``max_timeouts`` ticks in a row unanswered) or "controller_stopped"
     (unanswered after the controller reported STOPPED: it went quiet on purpose)."""
@@ -537,7 +538,7 @@ def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False
                     node.log(0.0, "ERROR", f"no controller answered Sync 0 within {start_timeout} s")
                     return "start_timeout"
                 node.resend_start()
-        elif not wait_answer(node, k, timeout, stop, clock):
+        elif not wait_answer(node, k, timeout, stop, clock, poll_s):
             if stop():
                 return "signal"
             node.lockstep_timeouts += 1

@@ -398,10 +398,14 @@ class Runtime:
     mlockall: bool = False
     dma_latency: bool = False        # hold /dev/cpu_dma_latency at 0 while running
     spin_us: int = 0                 # sleep to this many us before the deadline, then spin
-    rx_in_slack: bool = True         # a thread takes frames off the bus between ticks (the tick validates them)
+    rx_in_slack: bool = True         # a thread receives and validates frames between ticks
+    lockstep_spin_us: int = 300      # --sync: poll this long for the next frame before sleeping in recv
 
     def check(self) -> None:
         positive(self, "stale_periods", "max_age_s", "invalid_limit", "max_tracking_error_m", "ramp_s", "singular_s")
+        for name in ("spin_us", "lockstep_spin_us"):
+            if getattr(self, name) < 0:
+                raise FieldError(name, getattr(self, name), "a time in microseconds >= 0 (0: off)")
         if not 0 <= self.sched_priority <= 99:
             raise FieldError("sched_priority", self.sched_priority, "0 (off) or a SCHED_FIFO priority 1-99")
 
@@ -413,9 +417,12 @@ class Firmware:
     watchdog_s: float = 0.05         # no valid fresh command for this long: drives to zero torque
     drive_status_hz: float = 50.0
     lockstep_timeout_s: float = 1.0  # lock-step: wait this long for a tick's commands
+    lockstep_spin_us: int = 300      # lock-step: poll this long for the answer before sleeping in recv
 
     def check(self) -> None:
         positive(self, "watchdog_s", "drive_status_hz", "lockstep_timeout_s")
+        if self.lockstep_spin_us < 0:
+            raise FieldError("lockstep_spin_us", self.lockstep_spin_us, "a time in microseconds >= 0 (0: off)")
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,16 @@ future, no catch-up bursts (as ros2_control). Per tick it records wake lateness 
 time. The garbage collector is frozen after start-up and disabled; the young generation is
 collected only in slack time, when the tick ended with more than half a period to spare.
 
-Receiving in slack time (``runtime.rx_in_slack``): python-can's recv is most of a tick's cost
-(on udp_multicast a select, a recvmsg, a msgpack decode and a Message per frame, and every own
-frame comes back), so a thread (SlackReceiver) takes frames off the bus between ticks, only
-inside the window the loop opens after each tick, and the tick validates what it collected.
-The thread never runs inside a tick: outside its window it waits on an event, not the GIL.
+Receiving in slack time (``runtime.rx_in_slack``, the default): python-can's recv is most of a
+tick's cost (on udp_multicast a select, a recvmsg, a msgpack decode and a Message per frame,
+and every own frame comes back), so a thread (SlackReceiver) takes frames off the bus between
+ticks, only inside the window the loop opens after each tick, and hands each one to the node
+(validation, set assembly) as it arrives, with its arrival time -- the way a drive's CAN
+interrupt fills a mailbox that the control task reads. The tick then only reads the newest
+consistent estimate. The thread never runs inside a tick: a lock held by the tick keeps the
+node's state its own, and outside its window the thread waits on an event, not the GIL. A frame
+that arrives inside the tick or in the last ``guard_us`` before a wake-up is handled after that
+tick (its age shows it); the tick makes no recv call.
 
 Real-time settings (SCHED_FIFO, CPU affinity, mlockall, /dev/cpu_dma_latency) are applied
 on request, each with a clear warning where the system refuses.
@@ -62,6 +67,34 @@ def sleep_until(deadline_ns: int, _ts=_Timespec()) -> None:
     ref = ctypes.byref(_ts)
     while _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ref, None) == 4:  # EINTR: sleep on
         pass
+
+
+def poll_budget_s(spin_us: int) -> float:
+    """The lock-step poll budget: ``spin_us`` when this process has a second CPU to run on,
+    else 0 (on one CPU a poll only keeps the peer we wait for off it)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - non-Linux
+        cpus = os.cpu_count() or 1
+    return spin_us * 1e-6 if cpus > 1 else 0.0
+
+
+def recv_polling(recv, timeout: float, poll_s: float):
+    """``recv(timeout)``, after polling the bus for up to ``poll_s``. In lock-step each side
+    waits for the other once per tick; a frame that comes within the budget is taken without
+    the sleep and wake-up in between (tens of microseconds each in a VM), which is most of a
+    lock-step tick's wall time here (README, lock-step throughput)."""
+    if poll_s > 0.0:
+        msg = recv(0.0)
+        if msg is not None:
+            return msg
+        clock = time.monotonic
+        end = clock() + poll_s
+        while clock() < end:
+            msg = recv(0.0)
+            if msg is not None:
+                return msg
+    return recv(timeout)
 
 
 def warn(msg: str) -> None:
@@ -114,20 +147,21 @@ class RealtimeSettings:
 
 class SlackReceiver:
     """Takes frames off ``bus`` in the windows ``open_window(wake_ns)`` opens (from now until
-    ``guard_us`` before the loop's next wake-up); ``drain(receive, now)`` in the tick hands
-    ``receive`` every frame collected, then what is still queued on the bus, in arrival order."""
+    ``guard_us`` before the loop's next wake-up) and calls ``handle(msg, arrival_s)`` for each,
+    in arrival order, holding ``lock``; the tick holds ``lock`` too, so the two never interleave."""
 
-    def __init__(self, bus, guard_us: float = 100.0):
+    def __init__(self, bus, handle, guard_us: float = 100.0, on_error=None):
         self._recv = bus.recv
+        self._handle = handle
+        self._on_error = on_error           # on_error(exc, now_s): a recv that raised (bus error)
         self._guard = int(guard_us * 1000)
-        self._frames: collections.deque = collections.deque()
-        self._lock = threading.Lock()       # held by whoever reads the bus: the order stays the bus's
+        self.lock = threading.Lock()
         self._window = threading.Event()
         self._end = 0
         self._stop = False
-        self.in_slack = 0                   # frames taken off the bus between ticks
-        self.in_tick = 0                    # frames the tick still had to read itself
-        self.errors = 0
+        self.frames = 0                     # frames handled
+        self.errors = 0                     # bus errors on recv, exceptions from handle
+        self.last_error: str | None = None
         old = threading.stack_size(256 << 10)   # resident under mlockall: keep it small
         try:
             self._thread = threading.Thread(target=self._run, name="rtctl-rx", daemon=True)
@@ -140,37 +174,28 @@ class SlackReceiver:
         self._window.set()
 
     def _run(self) -> None:
-        recv, frames, lock, window, clock = self._recv, self._frames, self._lock, self._window, time.monotonic_ns
+        recv, handle, lock, window, clock = self._recv, self._handle, self.lock, self._window, time.monotonic_ns
         while not self._stop:
             if not window.wait(0.1):
                 continue
             window.clear()
             end = self._end
             while not self._stop:
-                left = end - clock()
-                if left <= 0:
-                    break
                 with lock:
+                    left = end - clock()    # read under the lock: the tick may have held it
+                    if left <= 0:
+                        break
                     try:
                         msg = recv(left / NS)
-                    except Exception:   # the tick's own recv sees the same bus error and reports it
+                        if msg is not None:
+                            handle(msg, clock() / NS)
+                            self.frames += 1
+                    except Exception as exc:
                         self.errors += 1
+                        self.last_error = f"{type(exc).__name__}: {exc}"
+                        if self._on_error is not None:
+                            self._on_error(exc, clock() / NS)
                         break
-                    if msg is not None:
-                        frames.append(msg)
-                        self.in_slack += 1
-
-    def drain(self, receive, now: float) -> None:
-        with self._lock:
-            frames = self._frames
-            while frames:
-                receive(frames.popleft(), now)
-            recv = self._recv
-            msg = recv(0.0)
-            while msg is not None:
-                self.in_tick += 1
-                receive(msg, now)
-                msg = recv(0.0)
 
     def close(self) -> None:
         self._stop = True
@@ -184,13 +209,14 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     """Tick ``node`` every period until the duration ends, or the node has stopped after a
     stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder) gets
     ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
-    inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus between ticks."""
+    inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus and hands them to the node between
+    ticks; otherwise the tick drains the bus itself first."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
     recv = bus.recv
     receive = node.receive
     spin = spin_us * 1000
-    rx = SlackReceiver(bus) if rx_in_slack else None
+    rx = SlackReceiver(bus, receive, on_error=getattr(node, "receive_failed", None)) if rx_in_slack else None
     gc.collect()
     gc.freeze()       # everything alive now is never scanned again
     gc.disable()      # and no collection can start inside a tick
@@ -213,17 +239,18 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
             if late > lateness_max:
                 lateness_max = late
             now = wake / NS
-            if rx is not None:
-                rx.drain(receive, now)
+            if not stop_seen and should_stop():
+                node.request_stop()
+                stop_seen = True
+            if rx is not None:          # the frames were handled between ticks
+                with rx.lock:
+                    node.tick(now)
             else:
                 msg = recv(0.0)
                 while msg is not None:  # drain everything that arrived since the last tick
                     receive(msg, now)
                     msg = recv(0.0)
-            if not stop_seen and should_stop():
-                node.request_stop()
-                stop_seen = True
-            node.tick(now)
+                node.tick(now)
             done = clock()
             node.record(now, late / NS, (done - wake) / NS)
             next_deadline += period
@@ -252,17 +279,19 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
             rx.close()
     stats = {"overruns": overruns, "lateness_max_s": lateness_max / NS}
     if rx is not None:
-        stats["rx_frames"] = {"in_slack": rx.in_slack, "in_tick": rx.in_tick}
+        stats["rx_frames_in_slack"] = rx.frames
+        if rx.errors:
+            stats["rx_errors"] = {"count": rx.errors, "last": rx.last_error}
     return stats
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
-                 exit_on_stop: bool = False, start_timeout_s: float = 120.0) -> dict:
+                 exit_on_stop: bool = False, start_timeout_s: float = 120.0, poll_s: float = 0.0) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
     whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
     tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
-    same tick would integrate the dynamic extension twice."""
+    same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`."""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -272,7 +301,7 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     wait = start_timeout_s
     round_trip = array.array("d", bytes(8 * 200_000))   # us, Sync arrival -> last frame sent
     while True:
-        msg = recv(wait)
+        msg = recv_polling(recv, wait, poll_s)
         if msg is None or time.monotonic() - last_sync > wait:
             break
         if should_stop() and ticks == 0:

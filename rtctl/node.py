@@ -45,7 +45,8 @@ def _age(now: float, meas: float) -> float:
 
 
 class ControllerNode:
-    def __init__(self, scenario, codec, bus: can.BusABC, *, echo_filter=None, recorder=None, sync: bool = False):
+    def __init__(self, scenario, codec, bus: can.BusABC, *, echo_filter=None, recorder=None, sync: bool = False,
+                 send_timeout_s: float = 0.0005):
         from .can.codec import Transmitter
         self.sc, self.codec, self.bus = scenario, codec, bus
         self.rt = scenario.runtime
@@ -54,6 +55,10 @@ class ControllerNode:
         # from raw sensors the fusion starts from the known initial pose (GPS has no heading at rest)
         self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
         self.tx = Transmitter(codec)
+        # one Message per sent ID, refilled each tick: every transport packs or copies it in send()
+        self._tx_msgs = {fid: can.Message(arbitration_id=fid, data=bytes(codec.by_id[fid].length), is_extended_id=False)
+                         for fid in self.tx.tick_ids}
+        self.send_timeout = send_timeout_s
         self.validator = FrameValidator(codec)
         self.echo = echo_filter
         self.assembler = EstimateAssembler(codec)
@@ -75,6 +80,7 @@ class ControllerNode:
         self.overruns = 0
         self.error_frames = 0
         self.send_failures = 0
+        self.recv_failures = 0
         self.estop = False
         self.stop_requested = False
         self.est = None               # the estimate in use (codec Estimate)
@@ -90,6 +96,7 @@ class ControllerNode:
         self.last_out = None
         self.last_sync_tick = None
         self._est_tuple = (math.nan,) * 6
+        self._sent: list = []        # (id, bytes) the last tick sent
         self.idle_out = ControlOutput()
         self.rec = recorder
         if recorder is not None:
@@ -195,6 +202,12 @@ class ControllerNode:
                 self._trip(now, FaultCode.DRIVE_FAULT, f"drives report fault {d.fault}")
         return None
 
+    def receive_failed(self, now: float, exc: Exception) -> None:
+        """The bus raised on receive (the slack-time receiver calls this): a bus error."""
+        self.recv_failures += 1
+        if self.state == RUNNING:
+            self._trip(now, FaultCode.BUS_ERROR, f"receive failed: {exc}")
+
     def _raw_frame(self, name: str, values: tuple, now: float) -> None:
         """Join the frames of one GPS fix (FixSeq) and of one gyro + wheels sample (SensorSeq)."""
         pred = self.ctrl.pred
@@ -287,19 +300,21 @@ class ControllerNode:
     def _send(self, now: float, st) -> None:
         frames = self.tx.tick_frames(self.tick_count if self.last_sync_tick is None else self.last_sync_tick,
                                      self.torque, int(self.state), int(self.fault), self.overruns)
-        sent = []
+        msgs, echo, send, timeout = self._tx_msgs, self.echo, self.bus.send, self.send_timeout
+        n = 0
         try:
             for cid, data in frames:
-                if self.echo is not None:
-                    self.echo.sent(cid, data)
-                self.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False), timeout=0.0005)
-                sent.append((now, cid, False, data))
+                if echo is not None:
+                    echo.sent(cid, data)
+                m = msgs[cid]
+                m.data = data
+                send(m, timeout=timeout)
+                n += 1
         except (can.CanError, OSError) as exc:
             self.send_failures += 1
             if self.state not in (FAULT, STOPPED):
                 self._trip(now, FaultCode.BUS_ERROR, f"send failed: {exc}")
-        if self.rec is not None and sent:
-            self.rec.put_many(self.ch_tx, int(now * NS), sent)   # one hand-off for the tick's frames
+        self._sent = frames if n == len(frames) else frames[:n]   # logged by record(), after the tick
 
     def record(self, now: float, lateness, compute) -> None:
         """Hand this tick's record to the recorder (after the loop measured the compute time)."""
@@ -311,9 +326,10 @@ class ControllerNode:
             out = self.idle_out
             out.t = now - self.t_run0 if self.t_run0 else 0.0
             out.motor_torque[:] = self.torque
-        self.rec.put(self.ch_tick, t_ns, tick_tuple(out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute,
-                                                     self._est_tuple, self.age, self.ctrl.stabilizer_state(),
-                                                     self.ctrl.observer_state()))
+        tick = tick_tuple(out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute, self._est_tuple,
+                          self.age, self.ctrl.stabilizer_state(), self.ctrl.observer_state())
+        # one hand-off for the tick: its record and the frames it sent
+        self.rec.put_group(t_ns, ((self.ch_tick, tick), (-1 - self.ch_tx, [(now, cid, False, data) for cid, data in self._sent])))
         if self.tick_count % 20 == 0 and self._est_tuple is not None and self.state == RUNNING:
             X, Y, th = self._est_tuple[:3]
             self.rec.put(self.ch_pose, t_ns, pose_message(t_ns, X, Y, th))
@@ -323,4 +339,5 @@ class ControllerNode:
         return {"ticks": self.tick_count, "state": STATE_NAMES[self.state], "fault": FaultCode(self.fault).name,
                 "overruns": self.overruns, "rejected": {k: v for k, v in self.validator.rejects.items() if v},
                 "accepted": self.validator.accepted, "send_failures": self.send_failures,
+                "recv_failures": self.recv_failures,
                 "error_frames": self.error_frames, "echoes": self.echo.echoes if self.echo is not None else 0}

@@ -20,32 +20,55 @@ def frame(i):
     return can.Message(arbitration_id=0x100 + i % 3, data=bytes([i % 256]), is_extended_id=False)
 
 
-def test_slack_receiver_reads_only_inside_its_window_and_keeps_the_order():
+def test_slack_receiver_handles_frames_only_inside_its_window_in_order_with_arrival_times():
     peer, bus = pair()
-    rx = SlackReceiver(bus)
+    got = []
+    rx = SlackReceiver(bus, lambda msg, now: got.append((msg.data[0], now)))
     try:
         for i in range(10):
             peer.send(frame(i))
         time.sleep(0.2)
-        assert rx.in_slack == 0                       # no window yet: the frames wait on the bus
+        assert got == []                              # no window yet: the frames wait on the bus
+        t_open = time.monotonic_ns() / NS
         rx.open_window(time.monotonic_ns() + int(0.3 * NS))
         deadline = time.monotonic() + 10
-        while rx.in_slack < 10 and time.monotonic() < deadline:
+        while len(got) < 10 and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert rx.in_slack == 10
+        assert [i for i, _ in got] == list(range(10))
+        assert all(t >= t_open for _, t in got)       # stamped when handled, on CLOCK_MONOTONIC
         time.sleep(0.5)                               # the window has closed
         for i in range(10, 15):
             peer.send(frame(i))
         time.sleep(0.2)
-        assert rx.in_slack == 10
-        got = []
-        rx.drain(lambda msg, now: got.append((msg.data[0], now)), 1.5)
-        assert got == [(i, 1.5) for i in range(15)]   # collected ones first, then the bus, in order
-        assert rx.in_tick == 5
+        assert len(got) == 10 and rx.frames == 10     # they wait for the next window
+        with rx.lock:                                 # a tick holds the lock: nothing is handled
+            rx.open_window(time.monotonic_ns() + int(0.3 * NS))
+            time.sleep(0.1)
+            assert len(got) == 10
+        deadline = time.monotonic() + 10
+        while len(got) < 15 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert [i for i, _ in got] == list(range(15))
     finally:
         rx.close()
         peer.shutdown()
         bus.shutdown()
+
+
+def test_slack_receiver_reports_a_failing_bus_to_the_node():
+    class Broken:
+        def recv(self, timeout=None):
+            raise can.CanOperationError("bus down")
+    errors = []
+    rx = SlackReceiver(Broken(), lambda msg, now: None, on_error=lambda exc, now: errors.append(str(exc)))
+    try:
+        rx.open_window(time.monotonic_ns() + int(0.2 * NS))
+        deadline = time.monotonic() + 10
+        while not errors and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert errors == ["bus down"] and rx.errors == 1 and "bus down" in rx.last_error
+    finally:
+        rx.close()
 
 
 class CountingNode:
@@ -56,24 +79,29 @@ class CountingNode:
         self.frames = []
         self.overruns = 0
         self.stopped = False
+        self.in_tick = False
+        self.received_in_tick = 0
 
     def receive(self, msg, now):
         self.frames.append(msg.data[0])
+        self.received_in_tick += self.in_tick
 
     def request_stop(self):
         self.stopped = True
 
     def tick(self, now):
+        self.in_tick = True
+        time.sleep(0.002)         # a tick that gives up the GIL: the receiver still must wait
         self.ticks += 1
+        self.in_tick = False
 
     def record(self, now, lateness, compute):
         assert lateness >= 0 and compute >= 0
 
 
 def test_fixed_rate_loop_receives_between_ticks_and_keeps_every_frame():
-    """10 frames wait before the start (the first tick reads them itself); 40 more arrive while
-    the loop runs, almost all of them inside the windows between ticks (10 ms period, the
-    window ends 100 us before each wake-up)."""
+    """10 frames wait before the start, 40 more arrive while the loop runs (10 ms period): every
+    one is handed to the node between ticks, in order, none inside a tick."""
     peer, bus = pair()
     node = CountingNode()
     for i in range(10):
@@ -93,5 +121,4 @@ def test_fixed_rate_loop_receives_between_ticks_and_keeps_every_frame():
         bus.shutdown()
     assert 15 <= node.ticks + stats["overruns"] <= 70          # 50 periods, generous bounds
     assert node.frames == list(range(50))                      # every frame, in order
-    assert stats["rx_frames"]["in_slack"] + stats["rx_frames"]["in_tick"] == 50
-    assert stats["rx_frames"]["in_slack"] >= 20                 # taken off the bus between ticks
+    assert stats["rx_frames_in_slack"] == 50 and node.received_in_tick == 0

@@ -15,6 +15,13 @@ from dataclasses import replace
 from .common import add_scenario_arguments, load
 
 
+# With a flight record, the recorder's writer thread shares the GIL with the loop. The fixed-
+# rate loop keeps it out of the tick with windows; in lock-step (no period to plan by) a Sync
+# can arrive while the writer holds the GIL, and CPython makes a waiting thread wait one switch
+# interval (default 5 ms) before it asks for it. 100 us bounds that wait.
+SWITCH_INTERVAL_S = 1e-4
+
+
 def add_arguments(parser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
@@ -56,7 +63,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     from ..can.bus import EchoFilter, UDP_MULTICAST, make_bus, scenario_bus_config
     from ..can.codec import Codec
     from ..flightlog import run_attachments, run_metadata
-    from ..loop import RealtimeSettings, run_fixed_rate, run_lockstep
+    from ..loop import RealtimeSettings, poll_budget_s, run_fixed_rate, run_lockstep
     from ..node import ControllerNode
     from ..recorder import REALTIME_CHUNK, Recorder
 
@@ -65,14 +72,21 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     bus = make_bus(bus_cfg)
     rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
                    attachments=run_attachments(scenario), chunk_size=REALTIME_CHUNK) if log_path else None
-    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if bus_cfg.interface == UDP_MULTICAST else None,
-                          recorder=rec, sync=sync)
+    udp = bus_cfg.interface == UDP_MULTICAST
+    # udp_multicast: a non-blocking send (python-can polls the socket first for any timeout > 0,
+    # a second syscall per frame; a local datagram socket does not fill up); elsewhere wait up
+    # to 0.5 ms for the transmit queue (txqueuelen) before calling it a bus error
+    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if udp else None,
+                          recorder=rec, sync=sync, send_timeout_s=0.0 if udp else 0.0005)
     rt = RealtimeSettings(scenario.runtime)
     signals = signals or Signals()
+    if rec is not None:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
-                                      exit_on_stop=exit_on_stop)
+                                      exit_on_stop=exit_on_stop,
+                                      poll_s=poll_budget_s(scenario.runtime.lockstep_spin_us))
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
