@@ -138,6 +138,9 @@ else:  # pragma: no cover
 
 # ----------------------------------------------------------------------------- the recorder
 
+GROUP = None   # the channel slot of a put_group record
+
+
 class Recorder:
     """MCAP flight recorder; see the module docstring for the design.
 
@@ -258,6 +261,21 @@ class Recorder:
         q.append((-1 - ch, log_time_ns, objs))
         return True
 
+    def put_group(self, log_time_ns: int, group: tuple) -> bool:
+        """Queue a tick's records of several channels with one timestamp in one O(1) step:
+        ``group`` is a tuple of ``(ch, obj)`` (as ``put``) and ``(-1 - ch, objs)`` (as
+        ``put_many``) entries, written in order. A full queue drops (and counts) them all."""
+        if not self._threaded:
+            return self._put_sync(GROUP, log_time_ns, group)
+        q = self._q
+        if len(q) >= self._qmax:
+            for ch, obj in group:
+                for _ in (obj if ch < 0 else (obj,)):
+                    next(self._drops)
+            return False
+        q.append((GROUP, log_time_ns, group))
+        return True
+
     def _put_sync(self, ch: int, log_time_ns: int, obj: Any) -> bool:
         """``threaded=False``: encode and write now (in-process simulator, no deadline)."""
         if self._closed:
@@ -276,6 +294,11 @@ class Recorder:
 
     # -- writer side
     def _write(self, ch: int, t: int, obj: Any) -> bool:
+        if ch is GROUP:                  # put_group: (ch, obj) entries
+            ok = True
+            for c, o in obj:
+                ok = self._write(c, t, o) and ok
+            return ok
         if ch < 0:                       # put_many: a list of records of channel -1 - ch
             ok = True
             for o in obj:

@@ -235,6 +235,33 @@ def test_put_many_writes_each_record_in_order_and_counts_drops(tmp_path, threade
     assert [(t, m["id"], m["data"]) for t, m in got] == [(t, 0x100 + i, f"{i:02x}") for t in (500, 501) for i in range(5)]
 
 
+@pytest.mark.parametrize("threaded", [True, False])
+def test_put_group_writes_a_ticks_records_of_several_channels_and_counts_drops(tmp_path, threaded):
+    p = tmp_path / "group.mcap"
+    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=threaded, queue_size=1)
+    ev = rec.register("/events")
+    tx = rec.register("/can/tx", encode=R.encode_can)
+    group = lambda t: ((ev, R.log_message(t, "INFO", f"tick {t}")),
+                       (-1 - tx, [(t / 1e9, 0x100 + i, False, bytes([i])) for i in range(3)]))
+    if threaded:
+        rec._lock.acquire()                       # hold the writer: the queue fills
+        try:
+            assert rec.put_group(500, group(500))
+            assert not rec.put_group(501, group(501))
+            assert rec.dropped == 4                 # every record of the refused group
+        finally:
+            rec._lock.release()
+    else:
+        assert rec.put_group(500, group(500)) and rec.put_group(501, group(501))
+    rec.close()
+    log = open_log(p)
+    frames = [(t, loads(d)["id"]) for _, t, d in log.messages(["/can/tx"])]
+    texts = [(t, loads(d)["message"]) for _, t, d in log.messages(["/events"])]
+    ts = (500,) if threaded else (500, 501)
+    assert frames == [(t, 0x100 + i) for t in ts for i in range(3)]
+    assert texts == [(t, f"tick {t}") for t in ts]
+
+
 def test_put_is_thread_safe_with_many_producers(tmp_path):
     p = tmp_path / "mt.mcap"
     rec = Recorder(p, queue_size=1 << 20, metadata={"rtctl": {"source": "sim"}})

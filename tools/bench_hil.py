@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 BIN = Path(sys.executable).parent
+PRIO = ["--priority", "80"] if os.environ.get("PRIO") else []
 
 
 def pct(xs, q):
@@ -36,7 +37,7 @@ def lockstep(seconds: float, port: int, logs: Path | None):
             "--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}"]
     ctl_log = ["--log", str(logs / "ctl.mcap")] if logs else ["--no-log"]
     sim_log = ["--log", str(logs / "sim.mcap")] if logs else []
-    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json"],
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json", *PRIO],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim = subprocess.run([str(BIN / "firmware-sim"), "paper", *sets, "--mode", "lockstep", *sim_log, "--json"],
                          capture_output=True, text=True, timeout=600)

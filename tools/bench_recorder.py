@@ -1,9 +1,11 @@
 """Benchmark of the flight recorder and of `rtctl-log summary`.
 
-Prints: (1) what the hand-off adds to a 1 kHz tick (the tick record, 4 received frames one put
-each, the 5 sent frames in one ``put_many``, as ``rtctl run`` does; writer thread working in the windows the loop opens after each tick, 128 kB chunks, both as in
-``rtctl run``), and the wake lateness of that sleep-paced loop with and without the recorder
-(the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
+Prints: (1) what the hand-off adds to a 1 kHz tick: as ``rtctl run`` does, one ``put_group``
+per tick with the tick record and the 5 frames it sent (the 4 received frames are put by the
+receiver thread between ticks: here too, outside the timed part), the loop paced as rtctl's
+(``clock_nanosleep`` to absolute deadlines, the collector frozen and off), the writer thread
+working in the windows the loop opens after each tick, 128 kB chunks; and the wake lateness of
+that loop with and without the recorder (the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
 (3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log.
 
     python tools/bench_recorder.py [--minutes 10] [--keep DIR]
@@ -11,6 +13,7 @@ each, the 5 sent frames in one ``put_many``, as ``rtctl run`` does; writer threa
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import random
@@ -19,10 +22,11 @@ import sys
 import tempfile
 import time
 
+from rtctl.loop import sleep_until
 from rtctl.recorder import REALTIME_CHUNK, Recorder, encode_can, encode_tick, log_message
 
-# As rtctl run at 1 kHz hands them over: the tick record, each received estimate frame on its
-# own put, the tick's five sent frames in one put_many.
+# As rtctl run at 1 kHz hands them over: the tick record and the tick's five sent frames in one
+# put_group (the tick's hand-off), each received estimate frame on its own put (between ticks).
 RX_PER_TICK = 4
 TX_PER_TICK = 5
 RECORDS_PER_TICK = 1 + RX_PER_TICK + TX_PER_TICK
@@ -48,10 +52,15 @@ CAN_DATA = [bytes(random.getrandbits(8) for _ in range(8)) for _ in range(64)]
 
 
 def put_tick(rec: Recorder, ch, t_ns: int, s: tuple, k: int) -> None:
-    rec.put(ch[0], t_ns, s)
+    """The tick's hand-off, as ControllerNode.record: one put_group."""
+    rec.put_group(t_ns, ((ch[0], s), (-1 - ch[2], [(s[0], 0x10 + j, False, CAN_DATA[(k + 7 * j) & 63])
+                                                   for j in range(TX_PER_TICK)])))
+
+
+def put_received(rec: Recorder, ch, t_ns: int, s: tuple, k: int) -> None:
+    """The received frames, as the receiver thread puts them (between ticks)."""
     for j in range(RX_PER_TICK):
         rec.put(ch[1], t_ns, (s[0], 0x40 + j, False, CAN_DATA[(k + j) & 63]))
-    rec.put_many(ch[2], t_ns, [(s[0], 0x10 + j, False, CAN_DATA[(k + 7 * j) & 63]) for j in range(TX_PER_TICK)])
 
 
 def register_all(rec: Recorder):
@@ -65,25 +74,33 @@ def _pct(v, q):
 
 
 def paced_loop(rec: Recorder | None, seconds: float):
-    """Sleep-paced 1 kHz loop (absolute deadlines); returns (put times per tick, lateness)."""
+    """A 1 kHz loop paced as rtctl.loop's; returns (hand-off times per tick, lateness)."""
     ticks = int(seconds * RATE)
     snaps = [synth_tick(k) for k in range(1000)]   # built up front: we time put, not the model
     ch = register_all(rec) if rec else None
     put_ns, late = [], []
-    t0 = time.monotonic_ns()
-    for k in range(ticks):
-        deadline = t0 + k * 1_000_000
-        now = time.monotonic_ns()
-        if deadline > now:
-            time.sleep((deadline - now) / 1e9)
-        woke = time.monotonic_ns()
-        late.append((woke - deadline) / 1e3)
-        if rec:
-            s = snaps[k % 1000]
-            a = time.perf_counter_ns()
-            put_tick(rec, ch, deadline, s, k)
-            put_ns.append((time.perf_counter_ns() - a) / 1e3)
-            rec.open_window(deadline + 1_000_000)   # as rtctl run: the writer works between ticks
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        t0 = time.monotonic_ns()
+        for k in range(ticks):
+            deadline = t0 + k * 1_000_000
+            sleep_until(deadline)
+            woke = time.monotonic_ns()
+            late.append((woke - deadline) / 1e3)
+            if rec:
+                s = snaps[k % 1000]
+                a = time.perf_counter_ns()
+                put_tick(rec, ch, deadline, s, k)
+                put_ns.append((time.perf_counter_ns() - a) / 1e3)
+                rec.open_window(deadline + 1_000_000)   # as rtctl run: the writer works between ticks
+                put_received(rec, ch, deadline, s, k)
+            if k % 100 == 0:
+                gc.collect(0)
+    finally:
+        gc.enable()
+        gc.unfreeze()
     return put_ns, late
 
 
@@ -96,6 +113,7 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
     for k, s in enumerate(snaps):
         t = k * 1_000_000
         put_tick(rec, ch, t, s, k)
+        put_received(rec, ch, t, s, k)
     rec.close()
     dt = time.perf_counter() - a
     return ticks * RECORDS_PER_TICK / dt, os.path.getsize(path)
@@ -113,6 +131,7 @@ def generate_log(path: str, minutes: float) -> int:
         s = synth_tick(k, rnd)
         t = k * 1_000_000
         put_tick(rec, ch, t, s, k)
+        put_received(rec, ch, t, s, k)
         if k % 60000 == 0:
             rec.put(ev, t, log_message(t, "INFO", f"minute {k // 60000}"))
     rec.close()
@@ -147,8 +166,8 @@ def main(argv=None) -> int:
         for name, late in (("without recorder", late0), ("with recorder   ", late1)):
             lines.append(f"    rep {rep + 1} wake lateness {name}: p50 {_pct(late, 50):.0f} us, "
                          f"p99 {_pct(late, 99):.0f} us, p99.9 {_pct(late, 99.9):.0f} us, max {max(late):.0f} us")
-    print(f"[1] hand-off per tick (1 tick + {RX_PER_TICK} received frames, 1 put each, + {TX_PER_TICK} sent frames "
-          f"in one put_many), writer thread "
+    print(f"[1] hand-off per tick (the tick record + its {TX_PER_TICK} sent frames in one put_group; "
+          f"{RX_PER_TICK} received frames put between ticks), writer thread "
           f"running, {len(put_us)} ticks: p50 {_pct(put_us, 50):.1f} us, p99 {_pct(put_us, 99):.1f} us, "
           f"max {max(put_us):.1f} us; dropped {dropped}")
     print("\n".join(lines))

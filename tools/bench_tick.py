@@ -5,8 +5,9 @@ Runs the controller in this process (the same ``run_node`` as ``rtctl run``, 1 k
 udp_multicast on an interface-local ff11: group, and times every python-can ``send``/``recv``
 call made by the loop's thread inside a tick (the receiver thread's calls between ticks are not
 in a tick and not counted). Per tick: compute (what the flight record's ``compute_s`` holds),
-the transport's share of it, and the rest: our code (validation, set assembly, the law, the
-codec, the recorder hand-off). Prints p50/p90/p99 of each.
+the transport's share of it, and the rest: our code (the state machine, the law, the codec);
+and the flight-record hand-off the loop makes right after the tick (``ControllerNode.record``:
+the tick record and the sent frames, one ``put_group``). Prints p50/p90/p99 of each.
 
     sudo .venv/bin/python tools/bench_tick.py [--seconds 20] [--json]
 """
@@ -80,6 +81,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra scenario overrides for the controller (e.g. runtime.spin_us=50)")
     args = ap.parse_args(argv)
     import can.interfaces.udp_multicast as udp
     import rtctl.node as node_mod
@@ -87,15 +90,19 @@ def main(argv=None):
 
     timer = TransportTimer(threading.get_ident())
     timer.install(udp.UdpMulticastBus)
-    compute, transport = [], []
+    compute, transport, handoff = [], [], []
     orig_record = node_mod.ControllerNode.record
+    clock = time.perf_counter_ns
 
     def record(node, now, lateness, compute_s):
         if lateness is not None:        # a fixed-rate tick: the loop hands its compute time
             compute.append(compute_s * 1e9)
             transport.append(timer.acc)
+        t0 = clock()
+        orig_record(node, now, lateness, compute_s)
+        if lateness is not None:
+            handoff.append(clock() - t0)
         timer.acc = 0                   # the next tick starts counting from here
-        return orig_record(node, now, lateness, compute_s)
     node_mod.ControllerNode.record = record
 
     port = 45000 + os.getpid() % 1000
@@ -106,28 +113,29 @@ def main(argv=None):
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         sc = load_scenario(ROOT / "config/scenarios/circle.yaml",
-                           sets + ["runtime.sched_priority=80", "runtime.mlockall=true", "runtime.dma_latency=true"])
+                           sets + ["runtime.sched_priority=80", "runtime.mlockall=true", "runtime.dma_latency=true", *args.set])
         with tempfile.TemporaryDirectory() as tmp:
             stats = run_node(sc, duration=args.seconds, log_path=str(Path(tmp) / "tick.mcap"))
     finally:
         sim.terminate()
         sim.wait(30)
     skip = 1000                         # the first second: start-up
-    compute, transport = compute[skip:], transport[skip:]
+    compute, transport, handoff = compute[skip:], transport[skip:], handoff[skip:]
     ours = [c - t for c, t in zip(compute, transport)]
     row = lambda xs: {q: pct(xs, q) / 1e3 for q in (50, 90, 99)}
     res = {"ticks": len(compute), "state": stats["state"], "overruns": stats["overruns"],
            "realtime": stats["realtime"], "compute_us": row(compute), "transport_us": row(transport),
-           "ours_us": row(ours), "rx_frames": stats.get("rx_frames")}
+           "ours_us": row(ours), "log_handoff_us": row(handoff), "rx_frames_in_slack": stats.get("rx_frames_in_slack")}
     if args.json:
         print(json.dumps(res))
         return
     print(f"rtctl run at 1 kHz on udp_multicast, {len(compute)} ticks, state {stats['state']}, "
-          f"overruns {stats['overruns']}, frames taken between ticks / in ticks: {stats.get('rx_frames')}")
+          f"overruns {stats['overruns']}, frames received between ticks: {stats.get('rx_frames_in_slack')}")
     print("| per tick (us) | p50 | p90 | p99 |")
     print("|---|---|---|---|")
     for name, key in (("compute (as logged)", "compute_us"), ("python-can send/recv in the tick", "transport_us"),
-                      ("our code (compute - transport)", "ours_us")):
+                      ("our code (compute - transport)", "ours_us"),
+                      ("flight-record hand-off after the tick (ControllerNode.record)", "log_handoff_us")):
         r = res[key]
         print(f"| {name} | {r[50]:.0f} | {r[90]:.0f} | {r[99]:.0f} |")
     print(f"real-time settings: {stats['realtime']}")

@@ -484,6 +484,10 @@ class Transmitter:
             _require_fields(codec, n, f)
         self._torque_ids = tuple(codec.frame_id(n) for n in TORQUE_MESSAGES)
         self._status_id = codec.frame_id("CtrlStatus")
+        self.tick_ids = (*self._torque_ids, self._status_id)    # what tick_frames sends, in order
+        # the compiled encoders themselves: a tick's frames skip Codec.encode's dispatch
+        self._torque_enc = tuple(codec.spec(n).encoder for n in TORQUE_MESSAGES)
+        self._status_enc = codec.spec("CtrlStatus").encoder
         self._est_ids = tuple(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
 
     def frame(self, name: str, values) -> tuple[int, bytes]:
@@ -496,12 +500,18 @@ class Transmitter:
         """TorqueCmd1..4 (N m, motors 1..4) and CtrlStatus of one tick, in send order."""
         if len(torques) != 4:
             raise ValueError(f"need 4 torques, got {len(torques)}")
-        enc, nxt, en = self.codec.encode, self.counters.next, 1 if enable else 0
-        out = [(fid, enc(n, (en, tick, t), nxt(fid)))
-               for n, fid, t in zip(TORQUE_MESSAGES, self._torque_ids, torques)]
-        out.append((self._status_id, enc("CtrlStatus", (state, fault, tick, min(overruns, 255)),
-                                         nxt(self._status_id))))
-        return out
+        nxt, en = self.counters.next, 1 if enable else 0
+        status = (state, fault, tick, min(overruns, 255))
+        try:
+            out = [(fid, enc((en, tick, t), nxt(fid))) for enc, fid, t in zip(self._torque_enc, self._torque_ids, torques)]
+            out.append((self._status_id, self._status_enc(status, nxt(self._status_id))))
+            return out
+        except (OverflowError, ValueError, TypeError):   # a caller bug: Codec.encode names the value
+            enc = self.codec.encode
+            for n, t in zip(TORQUE_MESSAGES, torques):
+                enc(n, (en, tick, t), 0)
+            enc("CtrlStatus", status, 0)
+            raise
 
     def estimate_frames(self, est: Estimate) -> list[tuple[int, bytes]]:
         """The four frames of one estimate. Theta is wrapped to [-pi, pi); seq taken mod 4096,
