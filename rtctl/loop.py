@@ -285,14 +285,25 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     return stats
 
 
+# lock-step pacing of the flight recorder's writer (run_lockstep)
+LOCKSTEP_WRITER_WINDOW_US = 150.0
+WRITER_NS_PER_RECORD = 8000     # the writer's cost per record here (~140-180k records/s)
+
+
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
-                 exit_on_stop: bool = False, start_timeout_s: float = 120.0, poll_s: float = 0.0) -> dict:
+                 exit_on_stop: bool = False, start_timeout_s: float = 120.0, poll_s: float = 0.0,
+                 writer=None, writer_window_us: float = LOCKSTEP_WRITER_WINDOW_US) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
     whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
     tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
-    same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`."""
+    same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
+    ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
+    half: ``writer_window_us`` plus the time its backlog takes, so that the Sync finds the GIL
+    free (measured: Sync -> last command p99 225-270 us with a free-running writer, 155-195 us
+    with windows; README) and a burst of traffic still gets written, not dropped."""
     recv = bus.recv
+    writer_window = int(writer_window_us * 1000) + (writer._guard if writer is not None else 0)
     ticks = 0
     last_k = -1
     sync_repeats = 0
@@ -324,6 +335,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         node.tick(now, sync_tick=k)
         dt = time.perf_counter_ns() - t0
         node.record(now, None, dt / NS)
+        if writer is not None:          # the writer works while the simulator steps, longer with a backlog
+            writer.open_window(time.monotonic_ns() + writer_window + WRITER_NS_PER_RECORD * writer.backlog)
         if ticks < len(round_trip):
             round_trip[ticks] = dt / 1000.0
         ticks += 1
@@ -331,4 +344,4 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             break
     rt = sorted(round_trip[:min(ticks, len(round_trip))])
     q = (lambda p: rt[min(len(rt) - 1, int(p * len(rt)))]) if rt else (lambda p: None)
-    return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}
+    return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}

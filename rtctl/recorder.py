@@ -27,7 +27,8 @@ Why it is built this way:
   whenever the tick made a syscall (each CAN frame is one) and kept it for its whole batch:
   most of the tick's p99 compute time and wake lateness at 1 kHz. If no window opens for
   ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
-  piles up. (Lock-step runs are not paced: measured, it changed nothing there.)
+  piles up. Lock-step (``rtctl.loop.run_lockstep``) opens a window after each tick too, for
+  the time the simulator's half of the tick takes, longer when records are queued.
 * Chunks: zstandard releases the GIL while it compresses, but python-mcap's closing of a chunk
   (joining the records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500
   records of 0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
@@ -286,6 +287,11 @@ class Recorder:
             if self._flush_due():
                 self._flush()
         return ok
+
+    @property
+    def backlog(self) -> int:
+        """Records queued, not yet written."""
+        return len(self._q)
 
     @property
     def dropped(self) -> int:

@@ -128,3 +128,32 @@ def test_lockstep_runs_a_repeated_sync_once():
             ticks.append(CtrlStatus(*CODEC.decode(msg.arbitration_id, msg.data)[2]).tick)
         msg = b.peer.recv(0.0)
     assert ticks == [0, 1, 2]
+
+
+def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
+    import time
+
+    from rtctl.loop import LOCKSTEP_WRITER_WINDOW_US, WRITER_NS_PER_RECORD, run_lockstep
+
+    class Writer:
+        _guard = 200_000
+        backlog = 0
+
+        def __init__(self):
+            self.windows = []
+
+        def open_window(self, wake_ns):
+            self.windows.append((wake_ns - time.monotonic_ns(), self.backlog))
+            self.backlog = 1000                 # from the second tick on: a backlog
+    b = Bench()
+    b.estimate()
+    for k in range(3):
+        b.send([b.tx.frame("Sync", (k, b.T))])
+    w = Writer()
+    stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=w)
+    assert stats["sync_ticks"] == 3 and len(w.windows) == 3
+    base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer._guard
+    (first, _), *rest = w.windows
+    assert base - 1e6 < first <= base                  # opened right after the tick (1 ms slack)
+    for left, backlog in rest:
+        assert base + WRITER_NS_PER_RECORD * 1000 - 1e6 < left <= base + WRITER_NS_PER_RECORD * 1000

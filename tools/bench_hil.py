@@ -24,7 +24,6 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 BIN = Path(sys.executable).parent
-PRIO = ["--priority", "80"] if os.environ.get("PRIO") else []
 
 
 def pct(xs, q):
@@ -32,12 +31,13 @@ def pct(xs, q):
     return xs[min(len(xs) - 1, int(q / 100 * len(xs)))]
 
 
-def lockstep(seconds: float, port: int, logs: Path | None):
+def lockstep(seconds: float, port: int, logs: Path | None, priority: int = 0):
     sets = ["--set", "controller.rate_hz=1000", "--set", f"duration_s={seconds}", "--set", "settle_s=1",
             "--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}"]
     ctl_log = ["--log", str(logs / "ctl.mcap")] if logs else ["--no-log"]
     sim_log = ["--log", str(logs / "sim.mcap")] if logs else []
-    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json", *PRIO],
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json",
+                            *(["--priority", str(priority)] if priority else [])],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim = subprocess.run([str(BIN / "firmware-sim"), "paper", *sets, "--mode", "lockstep", *sim_log, "--json"],
                          capture_output=True, text=True, timeout=600)
@@ -50,14 +50,18 @@ def lockstep(seconds: float, port: int, logs: Path | None):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--priority", type=int, default=80 if os.geteuid() == 0 else 0,
+                    help="SCHED_FIFO priority of rtctl run, as on the robot (default 80 as root, else 0: off)")
     args = ap.parse_args(argv)
     print("== codec: one tick's frames (encode 4 torque + status, decode 4 estimate + drive status)")
     subprocess.run([sys.executable, str(ROOT / "tools" / "bench_codec.py"), "--reps", "20000"], check=True)
     port = 45000 + os.getpid() % 1000
-    plain = lockstep(args.seconds, port, None)
+    plain = lockstep(args.seconds, port, None, args.priority)
     tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-hil-"))
-    logged = lockstep(args.seconds, port + 1, tmp)
-    print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes")
+    logged = lockstep(args.seconds, port + 1, tmp, args.priority)
+    prio = f"SCHED_FIFO {args.priority}" if args.priority else "normal scheduling"
+    print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes "
+          f"(rtctl run {prio}; both poll {plain['controller'].get('poll_us', '?')} us before sleeping in recv)")
     for name, s in (("no logs", plain), ("both flight records on", logged)):
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
               f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")

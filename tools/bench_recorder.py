@@ -73,8 +73,12 @@ def _pct(v, q):
     return v[min(len(v) - 1, int(q / 100 * len(v)))]
 
 
-def paced_loop(rec: Recorder | None, seconds: float):
-    """A 1 kHz loop paced as rtctl.loop's; returns (hand-off times per tick, lateness)."""
+def paced_loop(rec: Recorder | None, seconds: float, priority: int = 0):
+    """A 1 kHz loop paced as rtctl.loop's; returns (hand-off times per tick, lateness). With
+    ``priority`` the loop thread runs SCHED_FIFO, as ``rtctl run`` on the robot (the recorder's
+    writer, started before, stays SCHED_OTHER, as there)."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     ticks = int(seconds * RATE)
     snaps = [synth_tick(k) for k in range(1000)]   # built up front: we time put, not the model
     ch = register_all(rec) if rec else None
@@ -101,6 +105,8 @@ def paced_loop(rec: Recorder | None, seconds: float):
     finally:
         gc.enable()
         gc.unfreeze()
+        if priority:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return put_ns, late
 
 
@@ -144,6 +150,8 @@ def main(argv=None) -> int:
     ap.add_argument("--paced-s", type=float, default=3.0, help="length of each paced 1 kHz loop")
     ap.add_argument("--reps", type=int, default=3, help="paced loop pairs (without / with recorder)")
     ap.add_argument("--keep", metavar="DIR", help="keep the generated logs in DIR")
+    ap.add_argument("--priority", type=int, default=80 if os.geteuid() == 0 else 0,
+                    help="SCHED_FIFO priority of the loop thread, as rtctl run on the robot (default 80 as root, else 0: off)")
     args = ap.parse_args(argv)
     tmp = args.keep or tempfile.mkdtemp(prefix="bench_rec_")
     os.makedirs(tmp, exist_ok=True)
@@ -152,14 +160,15 @@ def main(argv=None) -> int:
         backend = "orjson"
     except ImportError:
         backend = "stdlib json"
-    print(f"JSON backend: {backend}; python {sys.version.split()[0]}; load average {os.getloadavg()[0]:.2f}")
+    print(f"JSON backend: {backend}; python {sys.version.split()[0]}; load average {os.getloadavg()[0]:.2f}; "
+          f"loop thread {'SCHED_FIFO ' + str(args.priority) if args.priority else 'SCHED_OTHER'}")
 
     put_us, dropped, lines = [], 0, []
     for rep in range(args.reps):          # alternate, since a shared VM's noise drifts
-        _, late0 = paced_loop(None, args.paced_s)
+        _, late0 = paced_loop(None, args.paced_s, args.priority)
         rec = Recorder(os.path.join(tmp, "paced.mcap"), metadata={"rtctl": {"source": "bench"}},
                        chunk_size=REALTIME_CHUNK)
-        p, late1 = paced_loop(rec, args.paced_s)
+        p, late1 = paced_loop(rec, args.paced_s, args.priority)
         rec.close()
         put_us += p
         dropped += rec.dropped

@@ -77,6 +77,40 @@ class TransportTimer:
         can.BusABC.recv = self.recv
 
 
+def transport_floor(seconds: float, port: int) -> dict:
+    """The peer: a loop paced like ours (SCHED_FIFO 80 when allowed, clock_nanosleep to absolute
+    1 kHz deadlines, the collector off) that does nothing but the tick's five python-can sends
+    (prebuilt Messages) on the same kind of bus. What no tick that sends its frames through
+    python-can can beat on this machine."""
+    import gc
+
+    from rtctl.loop import sleep_until
+    bus = can.Bus(interface="udp_multicast", channel=GROUP, port=port, hop_limit=0, ignore_config=True)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    except OSError:
+        pass
+    msgs = [can.Message(arbitration_id=0x20 + i, data=bytes(8), is_extended_id=False) for i in range(5)]
+    clock, out = time.perf_counter_ns, []
+    gc.collect()
+    gc.disable()
+    try:
+        t0 = time.monotonic_ns()
+        for k in range(int(seconds * 1000)):
+            sleep_until(t0 + k * 1_000_000)
+            a = clock()
+            for m in msgs:
+                bus.send(m, timeout=0.0)
+            out.append(clock() - a)
+            while bus.recv(0.0) is not None:    # the echoes, outside the timed part
+                pass
+    finally:
+        gc.enable()
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        bus.shutdown()
+    return {q: pct(out[1000:], q) / 1e3 for q in (50, 90, 99)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
@@ -112,6 +146,10 @@ def main(argv=None):
                             *sum((["--set", s] for s in sets), [])],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
+        # the peer first, on the same bus while firmware-sim publishes (it waits for Enable=1):
+        # the same background load as the controller's run
+        time.sleep(1.0)
+        floor = transport_floor(min(args.seconds, 10.0), port)
         sc = load_scenario(ROOT / "config/scenarios/circle.yaml",
                            sets + ["runtime.sched_priority=80", "runtime.mlockall=true", "runtime.dma_latency=true", *args.set])
         with tempfile.TemporaryDirectory() as tmp:
@@ -125,7 +163,8 @@ def main(argv=None):
     row = lambda xs: {q: pct(xs, q) / 1e3 for q in (50, 90, 99)}
     res = {"ticks": len(compute), "state": stats["state"], "overruns": stats["overruns"],
            "realtime": stats["realtime"], "compute_us": row(compute), "transport_us": row(transport),
-           "ours_us": row(ours), "log_handoff_us": row(handoff), "rx_frames_in_slack": stats.get("rx_frames_in_slack")}
+           "ours_us": row(ours), "log_handoff_us": row(handoff), "rx_frames_in_slack": stats.get("rx_frames_in_slack"),
+           "floor_5_sends_us": floor}
     if args.json:
         print(json.dumps(res))
         return
@@ -138,6 +177,10 @@ def main(argv=None):
                       ("flight-record hand-off after the tick (ControllerNode.record)", "log_handoff_us")):
         r = res[key]
         print(f"| {name} | {r[50]:.0f} | {r[90]:.0f} | {r[99]:.0f} |")
+    f = res["floor_5_sends_us"]
+    print(f"| peer, same session: a paced loop doing only the 5 sends | {f[50]:.0f} | {f[90]:.0f} | {f[99]:.0f} |")
+    c = res["compute_us"]
+    print(f"compute / peer: p50 {c[50] / f[50]:.2f}x, p99 {c[99] / f[99]:.2f}x")
     print(f"real-time settings: {stats['realtime']}")
 
 
