@@ -21,8 +21,9 @@ Per tick (period T, the configured rate):
 
 xi is integrated by forward Euler (u1 = xi_k is held over the tick by the drives' zero-order
 hold, so xi_{k+1} = xi_k + T v1_k). No clock, no I/O, no logging: the loop owns those.
-The returned :class:`ControlOutput` is one object reused every tick (no allocation); copy
-what you keep.
+The returned :class:`ControlOutput` is a new object every tick and never changed afterwards
+(one allocation; the flight recorder keeps it as it is and turns it into a record in its
+writer thread, after the tick).
 """
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ from .stabilizer import LinearStabilizer, RobustStabilizer
 
 
 class ControlOutput:
-    """Commands and diagnostics of one tick (SI units; motors FL, FR, RR, RL)."""
+    """Commands and diagnostics of one tick (SI units; motors FL, FR, RR, RL); not changed
+    once returned. ``ControlOutput()`` is the idle output: zeros, no torque."""
 
     __slots__ = ("t", "ref", "z1", "z2", "e1", "e2", "ev1", "ev2", "ea1", "ea2", "eta1", "eta2",
                  "xi", "u1", "u2", "v1", "v2", "r1", "r2", "tau_left_raw", "tau_right_raw",
@@ -44,8 +46,16 @@ class ControlOutput:
         for name in self.__slots__:
             setattr(self, name, 0.0)
         self.ref = (0.0,) * 8
-        self.motor_torque = [0.0, 0.0, 0.0, 0.0]
+        self.motor_torque = (0.0, 0.0, 0.0, 0.0)
         self.saturated = self.anti_windup = self.singular = False
+
+    @classmethod
+    def idle(cls, t: float, motor_torque: tuple) -> "ControlOutput":
+        """The output of a tick without the law (waiting, stopping): zeros at time t, and the
+        torque actually commanded."""
+        out = cls()
+        out.t, out.motor_torque = t, tuple(motor_torque)
+        return out
 
 
 class TrackingController:
@@ -75,7 +85,7 @@ class TrackingController:
         return self.stab.state()
 
     def step(self, t: float, X: float, Y: float, th: float, vx: float, vy: float, w: float) -> ControlOutput:
-        d0, m, out = self.d0, self.m, self.out
+        d0, m = self.d0, self.m
         ref = self.traj.sample(t)
         xd, yd, vxd, vyd, axd, ayd, jxd, jyd = ref
         c, s = math.cos(th), math.sin(th)
@@ -129,8 +139,9 @@ class TrackingController:
             self.xi = (A_sat - (m / d0) * eta2 * eta2 - R_x) / m + dist[0]
         else:
             self.xi = xi + self.T * v1
-        mt = out.motor_torque
-        mt[0], mt[1], mt[2], mt[3] = ml_s, mr_s, mr_s, ml_s
+        # a new output each tick, every slot set below (no __init__: the tick's one allocation)
+        self.out = out = ControlOutput.__new__(ControlOutput)
+        out.motor_torque = (ml_s, mr_s, mr_s, ml_s)
         out.t, out.ref = t, ref
         out.z1, out.z2, out.e1, out.e2, out.ev1, out.ev2, out.ea1, out.ea2 = z1, z2, e1, e2, ev1, ev2, ea1, ea2
         out.eta1, out.eta2, out.xi, out.u1, out.u2, out.v1, out.v2, out.r1, out.r2 = eta1, eta2, xi, u1, u2, v1, u2, r1, r2

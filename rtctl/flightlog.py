@@ -35,6 +35,13 @@ def tick_tuple(out, tick: int, state: str, lateness, compute, est, age, stab_sta
             observer)
 
 
+def encode_tick_parts(parts: tuple) -> dict:
+    """The /rtctl/tick encoder for what ControllerNode.record hands over: ``tick_tuple``'s
+    arguments (the tick's ControlOutput, counters, estimate, ...), turned into the record in the
+    writer thread."""
+    return encode_tick(tick_tuple(*parts))
+
+
 def run_metadata(scenario, source: str, **extra) -> dict:
     meta = {
         "source": source, "scenario": scenario.name,

@@ -29,8 +29,8 @@ from .can.codec import (ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, DriveStat
                         FrameValidator)
 from .controller import ControlOutput
 from .variants import make_controller
-from .flightlog import NS, tick_tuple
-from .recorder import encode_can, encode_reject, encode_tick, log_message, pose_message, transform_message
+from .flightlog import NS, encode_tick_parts
+from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
 
 INIT, WAIT_ESTIMATE, RUNNING, FAULT, STOPPED = (ControllerState.INIT, ControllerState.WAIT_ESTIMATE,
                                                 ControllerState.RUNNING, ControllerState.FAULT, ControllerState.STOPPED)
@@ -97,16 +97,16 @@ class ControllerNode:
         self.last_sync_tick = None
         self._est_tuple = (math.nan,) * 6
         self._sent: list = []        # (id, bytes) the last tick sent
-        self.idle_out = ControlOutput()
         self.rec = recorder
         if recorder is not None:
-            self.ch_tick = recorder.register("/rtctl/tick", encode=encode_tick)
+            self.ch_tick = recorder.register("/rtctl/tick", encode=encode_tick_parts)
             self.ch_rx = recorder.register("/can/rx", encode=encode_can)
             self.ch_tx = recorder.register("/can/tx", encode=encode_can)
             self.ch_rej = recorder.register("/can/rejected", encode=encode_reject)
             self.ch_ev = recorder.register("/events")
-            self.ch_pose = recorder.register("/robot/pose")
-            self.ch_tf = recorder.register("/tf")
+            # the pose at G as (t_ns, X, Y, theta); the writer builds the Foxglove messages
+            self.ch_pose = recorder.register("/robot/pose", encode=lambda p: pose_message(*p))
+            self.ch_tf = recorder.register("/tf", encode=lambda p: transform_message(*p))
 
     # -- events and state
     def event(self, now: float, level: str, text: str) -> None:
@@ -271,7 +271,7 @@ class ControllerNode:
                 out = self.ctrl.command(t, now)
                 self._est_tuple = self.ctrl.state()
                 self.last_out = out
-                self.torque = tuple(out.motor_torque)
+                self.torque = out.motor_torque
                 err = math.hypot(out.e1, out.e2)
                 if not err <= rt.max_tracking_error_m:
                     self._trip(now, FaultCode.TRACKING_ERROR, f"tracking error {err:.2f} m")
@@ -323,17 +323,17 @@ class ControllerNode:
         t_ns = int(now * NS)
         out = self.last_out if self.state == RUNNING else None
         if out is None:  # the law is not running: zeros, and the torque actually commanded
-            out = self.idle_out
-            out.t = now - self.t_run0 if self.t_run0 else 0.0
-            out.motor_torque[:] = self.torque
-        tick = tick_tuple(out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute, self._est_tuple,
-                          self.age, self.ctrl.stabilizer_state(), self.ctrl.observer_state())
-        # one hand-off for the tick: its record and the frames it sent
-        self.rec.put_group(t_ns, ((self.ch_tick, tick), (-1 - self.ch_tx, [(now, cid, False, data) for cid, data in self._sent])))
+            out = ControlOutput.idle(now - self.t_run0 if self.t_run0 else 0.0, self.torque)
+        # One hand-off for the tick: its parts as they are (the output and the estimate are not
+        # changed after the tick; the writer builds the record) and the frames it sent.
+        parts = (out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute, self._est_tuple,
+                 self.age, self.ctrl.stabilizer_state(), self.ctrl.observer_state())
+        sent = ((now, cid, False, data) for cid, data in self._sent)   # expanded by the writer
+        self.rec.put_group(t_ns, ((self.ch_tick, parts), (-1 - self.ch_tx, sent)))
         if self.tick_count % 20 == 0 and self._est_tuple is not None and self.state == RUNNING:
             X, Y, th = self._est_tuple[:3]
-            self.rec.put(self.ch_pose, t_ns, pose_message(t_ns, X, Y, th))
-            self.rec.put(self.ch_tf, t_ns, transform_message(t_ns, X, Y, th))
+            pose = (t_ns, X, Y, th)
+            self.rec.put_group(t_ns, ((self.ch_pose, pose), (self.ch_tf, pose)))
 
     def stats(self) -> dict:
         return {"ticks": self.tick_count, "state": STATE_NAMES[self.state], "fault": FaultCode(self.fault).name,

@@ -109,7 +109,7 @@ def test_controller_step_uses_the_corrected_laws():
         np.testing.assert_allclose([out.tau_left_raw, out.tau_right_raw], ref, rtol=1e-9, atol=1e-8)
         assert out.u1 == xi
         assert ctrl.xi == pytest.approx(xi + cfg.period * out.v1)
-        assert out.motor_torque == [out.tau_left_raw / 2, out.tau_right_raw / 2, out.tau_right_raw / 2, out.tau_left_raw / 2]
+        assert out.motor_torque == (out.tau_left_raw / 2, out.tau_right_raw / 2, out.tau_right_raw / 2, out.tau_left_raw / 2)
 
 
 def test_robust_closed_loop_poles_with_paper_gains():
@@ -182,3 +182,13 @@ def test_start_from_rest_gives_finite_commands():
     assert out.singular
     assert all(math.isfinite(v) for v in out.motor_torque)
     assert all(abs(v) <= ROBOT.motor_torque_limit for v in out.motor_torque)
+
+
+def test_each_step_returns_a_new_output_that_later_steps_leave_alone():
+    """The flight recorder keeps the tick's output and encodes it after the tick."""
+    ctrl = TrackingController(ROBOT, Controller(stabilizer="robust", rate_hz=1000.0), Polynomial([0.0, 1.0], [0.0, 0.1]))
+    first = ctrl.step(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+    kept = {name: getattr(first, name) for name in first.__slots__}
+    second = ctrl.step(0.001, 0.5, 0.2, 0.1, 1.2, 0.0, 0.3)
+    assert second is not first and second.motor_torque != first.motor_torque
+    assert {name: getattr(first, name) for name in first.__slots__} == kept

@@ -11,7 +11,9 @@ together:
    under our load: a busy VM is preempted by its host more often than an idle one);
 
 then prints both wake-lateness distributions side by side (p50, p99, p99.9, max), the ratio
-of the p99s, the overruns against cyclictest's wake-ups later than one period, the tick's
+of the p99s, the overruns against cyclictest's wake-ups later than one period (cyclictest, like
+our loop, skips the deadlines a stall made it miss: a 50 ms SIGSTOP shows as one late wake-up,
+so its late wake-ups compare with our overrun *ticks*; our counter counts skipped deadlines), the tick's
 compute time (p50, p99, including codec and logging hand-off), and resident memory at start and
 at the end (``--soak 600`` runs a 10-minute 500 Hz soak and reports the growth per minute).
 
@@ -60,6 +62,9 @@ def rss_kb(pid: int) -> int:
     return 0
 
 
+SPIN_US = 0     # --spin-us: rtctl run sleeps to this long before each deadline, then spins
+
+
 def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_every: float = 0.0, extra=()):
     common = ["--set", f"controller.rate_hz={rate_hz}", "--set", "bus.interface=udp_multicast",
               "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}",
@@ -67,7 +72,8 @@ def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_eve
     # the 5 m circle at 1 m/s from rest (config/scenarios/circle.yaml): a trajectory without an end
     sim = subprocess.Popen([str(BIN / "firmware-sim"), "circle", "--mode", "realtime", *common, "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "circle", *common, "--priority", "80", "--mlockall",
+    spin = ["--set", f"runtime.spin_us={SPIN_US}"] if SPIN_US else []
+    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "circle", *common, *spin, "--priority", "80", "--mlockall",
                             "--dma-latency", "--duration", str(seconds), "--log", str(log), "--json"],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rss = []
@@ -111,7 +117,7 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
     ct3 = []
     beside = threading.Thread(target=lambda: (time.sleep(3.0), ct3.extend(cyclictest(seconds - 3.0, 2000))))
     beside.start()
-    st3, _, _, _ = hil_run(500, seconds, port + 2, tmp / f"run500b-{port}.mcap")
+    st3, late3, comp3, _ = hil_run(500, seconds, port + 2, tmp / f"run500b-{port}.mcap")
     beside.join()
     dist = lambda xs: {q: pct(xs, q) for q in (50, 99, 99.9)} | {"max": max(xs), "n": len(xs)}
     res["cyclictest_1k_us"], res["rtctl_1k_us"] = dist(ct1), dist(late1)
@@ -128,6 +134,7 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
     res["overrun_ticks_500_long_tick"] = sum(b > 1000 for _, b in over)
     res["overrun_500_longest_us"] = max((a + b for a, b in over), default=0.0)
     res["beside_overruns_500"] = st3["overruns"]
+    res["beside_overrun_ticks_500"] = sum(a + b > 2000 for a, b in zip(late3, comp3))
     res["beside_cyclictest_500_us"] = dist(ct3)
     res["beside_cyclictest_500_late_over_2ms"] = sum(v > 2000 for v in ct3)
     res["compute_1k_us"] = {"p50": pct(comp1, 50), "p99": pct(comp1, 99)}
@@ -138,7 +145,8 @@ def session(seconds: float, port: int, tmp: Path) -> dict:
 
 
 def print_session(res: dict, seconds: float) -> None:
-    print(f"wake lateness, {seconds:g} s each, same session (us)")
+    print(f"wake lateness, {seconds:g} s each, same session (us); rtctl run "
+          + (f"sleeps to {SPIN_US} us before each deadline, then spins" if SPIN_US else "sleeps to each deadline"))
     print("| loop | wake-ups | p50 | p99 | p99.9 | max |")
     print("|---|---|---|---|---|---|")
     for name, key in (("cyclictest -m -p 80 -i 1000", "cyclictest_1k_us"), ("rtctl run, 1 kHz", "rtctl_1k_us"),
@@ -153,7 +161,8 @@ def print_session(res: dict, seconds: float) -> None:
           f"{res['overrun_ticks_500_long_tick']} computed for more than 1 ms (stalled inside the tick); "
           f"the longest ended {res['overrun_500_longest_us'] / 1000:.1f} ms after its deadline")
     b = res["beside_cyclictest_500_us"]
-    print(f"500 Hz with cyclictest -i 2000 running beside it: overruns {res['beside_overruns_500']}, cyclictest "
+    print(f"500 Hz with cyclictest -i 2000 running beside it: overruns {res['beside_overruns_500']} "
+          f"(in {res['beside_overrun_ticks_500']} ticks), cyclictest "
           f"wake-ups later than 2 ms {res['beside_cyclictest_500_late_over_2ms']} of {b['n']} "
           f"(p50 {b[50]:.0f}, p99 {b[99]:.0f}, max {b['max']:.0f} us)")
     print(f"tick compute (us): 1 kHz p50 {res['compute_1k_us']['p50']:.0f} p99 {res['compute_1k_us']['p99']:.0f}; "
@@ -168,8 +177,11 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--reps", type=int, default=1, help="repeat the whole session (a shared VM's noise drifts)")
     ap.add_argument("--soak", type=float, default=0.0, help="also a soak of this many seconds at 500 Hz (RSS growth)")
+    ap.add_argument("--spin-us", type=int, default=0, help="runtime.spin_us for rtctl run (sleep, then spin the last N us)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    global SPIN_US
+    SPIN_US = args.spin_us
     tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-"))
     port = 43000 + os.getpid() % 2000
     out = {"sessions": []}

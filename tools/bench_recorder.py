@@ -23,7 +23,9 @@ import tempfile
 import time
 
 from rtctl.loop import sleep_until
-from rtctl.recorder import REALTIME_CHUNK, Recorder, encode_can, encode_tick, log_message
+from rtctl.controller import ControlOutput
+from rtctl.flightlog import encode_tick_parts
+from rtctl.recorder import REALTIME_CHUNK, Recorder, encode_can, log_message
 
 # As rtctl run at 1 kHz hands them over: the tick record and the tick's five sent frames in one
 # put_group (the tick's hand-off), each received estimate frame on its own put (between ticks).
@@ -49,22 +51,40 @@ def synth_tick(k: int, rnd=random.random) -> tuple:
 
 
 CAN_DATA = [bytes(random.getrandbits(8) for _ in range(8)) for _ in range(64)]
+SENT_FRAMES = [[(0x10 + j, CAN_DATA[(k + 7 * j) & 63]) for j in range(TX_PER_TICK)] for k in range(64)]
 
 
-def put_tick(rec: Recorder, ch, t_ns: int, s: tuple, k: int) -> None:
-    """The tick's hand-off, as ControllerNode.record: one put_group."""
-    rec.put_group(t_ns, ((ch[0], s), (-1 - ch[2], [(s[0], 0x10 + j, False, CAN_DATA[(k + 7 * j) & 63])
-                                                   for j in range(TX_PER_TICK)])))
+def synth_parts(k: int, rnd=random.random) -> tuple:
+    """What ControllerNode.record hands over for tick k (tick_tuple's arguments), from
+    ``synth_tick``'s numbers: a ControlOutput, counters, estimate, stabilizer state."""
+    s = synth_tick(k, rnd)
+    out = ControlOutput()
+    out.t, out.ref = s[0], s[5:13]
+    (out.e1, out.e2, out.ev1, out.ev2, out.ea1, out.ea2, out.xi, out.u1, out.u2, out.v1, out.v2,
+     out.r1, out.r2) = s[20:33]
+    out.tau_left_raw, out.tau_right_raw, out.motor_torque = s[34], s[35], s[36]
+    out.saturated, out.anti_windup, out.singular = s[37:40]
+    return (out, k, "RUNNING", s[3], s[4], s[13:19], s[19], s[33], None)
 
 
-def put_received(rec: Recorder, ch, t_ns: int, s: tuple, k: int) -> None:
+def put_tick(rec: Recorder, ch, t_ns: int, parts: tuple, k: int) -> None:
+    """The tick's hand-off, as ControllerNode.record: the parts and the sent frames (a
+    generator the writer expands), one put_group."""
+    now = parts[0].t
+    rec.put_group(t_ns, ((ch[0], (parts[0], parts[1], parts[2], parts[3], parts[4], parts[5], parts[6],
+                                  parts[7], None)),
+                         (-1 - ch[2], ((now, cid, False, data) for cid, data in SENT_FRAMES[k & 63]))))
+
+
+def put_received(rec: Recorder, ch, t_ns: int, parts: tuple, k: int) -> None:
     """The received frames, as the receiver thread puts them (between ticks)."""
+    now = parts[0].t
     for j in range(RX_PER_TICK):
-        rec.put(ch[1], t_ns, (s[0], 0x40 + j, False, CAN_DATA[(k + j) & 63]))
+        rec.put(ch[1], t_ns, (now, 0x40 + j, False, CAN_DATA[(k + j) & 63]))
 
 
 def register_all(rec: Recorder):
-    return rec.register("/rtctl/tick", encode=encode_tick), rec.register("/can/rx", encode=encode_can), \
+    return rec.register("/rtctl/tick", encode=encode_tick_parts), rec.register("/can/rx", encode=encode_can), \
         rec.register("/can/tx", encode=encode_can)
 
 
@@ -80,7 +100,7 @@ def paced_loop(rec: Recorder | None, seconds: float, priority: int = 0):
     if priority:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     ticks = int(seconds * RATE)
-    snaps = [synth_tick(k) for k in range(1000)]   # built up front: we time put, not the model
+    snaps = [synth_parts(k) for k in range(1000)]   # built up front: we time the hand-off, not the model
     ch = register_all(rec) if rec else None
     put_ns, late = [], []
     gc.collect()
@@ -114,7 +134,7 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
     """Records/s of the writer path (encode + JSON + MCAP + zstd + flushes) run synchronously."""
     rec = Recorder(path, metadata={"rtctl": {"source": "bench"}}, threaded=False, chunk_size=REALTIME_CHUNK)
     ch = register_all(rec)
-    snaps = [synth_tick(k) for k in range(ticks)]
+    snaps = [synth_parts(k) for k in range(ticks)]
     a = time.perf_counter()
     for k, s in enumerate(snaps):
         t = k * 1_000_000
@@ -134,7 +154,7 @@ def generate_log(path: str, minutes: float) -> int:
     n = int(minutes * 60 * RATE)
     rnd = random.Random(1).random
     for k in range(n):
-        s = synth_tick(k, rnd)
+        s = synth_parts(k, rnd)
         t = k * 1_000_000
         put_tick(rec, ch, t, s, k)
         put_received(rec, ch, t, s, k)
