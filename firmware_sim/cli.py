@@ -44,7 +44,6 @@ def main(argv: list[str] | None = None) -> int:
     from rtctl.can.codec import Codec
     from rtctl.config import load_scenario
     from rtctl.configio import ConfigError
-    from rtctl.cli.run import SWITCH_INTERVAL_S
     from rtctl.loop import poll_budget_s
 
     from .node import FirmwareNode, MonotonicPacer, run_lockstep, run_realtime
@@ -79,7 +78,6 @@ def main(argv: list[str] | None = None) -> int:
             rec = Recorder(args.log, metadata=run_metadata(scenario, "firmware-sim", mode=args.mode),
                            attachments=run_attachments(scenario, node.terrain.base), threaded=True)
             node.set_recorder(rec, time.monotonic() if args.mode == "realtime" else 0.0)
-            sys.setswitchinterval(SWITCH_INTERVAL_S)    # the writer thread shares the GIL with the loop
         stop = lambda: bool(stopping)  # noqa: E731
         t_wall = time.monotonic()
         if args.mode == "lockstep":

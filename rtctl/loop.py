@@ -285,9 +285,18 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     return stats
 
 
-# lock-step pacing of the flight recorder's writer (run_lockstep)
+# lock-step pacing of the flight recorder's writer (run_lockstep; firmware-sim's writer is not
+# paced: measured, windows there cost it a quarter of its throughput)
 LOCKSTEP_WRITER_WINDOW_US = 150.0
 WRITER_NS_PER_RECORD = 8000     # the writer's cost per record here (~140-180k records/s)
+
+
+def open_lockstep_window(writer, window_us: float = LOCKSTEP_WRITER_WINDOW_US) -> None:
+    """Let ``writer`` (a Recorder) write for ``window_us`` from now, plus the time its backlog
+    takes: while the other side of a lock-step tick works, so that its answer finds the GIL free,
+    and long enough that a burst of traffic is written rather than dropped."""
+    writer.open_window(time.monotonic_ns() + int(window_us * 1000) + writer._guard
+                       + WRITER_NS_PER_RECORD * writer.backlog)
 
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
@@ -303,7 +312,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     free (measured: Sync -> last command p99 225-270 us with a free-running writer, 155-195 us
     with windows; README) and a burst of traffic still gets written, not dropped."""
     recv = bus.recv
-    writer_window = int(writer_window_us * 1000) + (writer._guard if writer is not None else 0)
     ticks = 0
     last_k = -1
     sync_repeats = 0
@@ -335,8 +343,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         node.tick(now, sync_tick=k)
         dt = time.perf_counter_ns() - t0
         node.record(now, None, dt / NS)
-        if writer is not None:          # the writer works while the simulator steps, longer with a backlog
-            writer.open_window(time.monotonic_ns() + writer_window + WRITER_NS_PER_RECORD * writer.backlog)
+        if writer is not None:          # the writer works while the simulator steps
+            open_lockstep_window(writer, writer_window_us)
         if ticks < len(round_trip):
             round_trip[ticks] = dt / 1000.0
         ticks += 1

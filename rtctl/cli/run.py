@@ -15,13 +15,6 @@ from dataclasses import replace
 from .common import add_scenario_arguments, load
 
 
-# With a flight record, the recorder's writer thread shares the GIL with the loop. The fixed-
-# rate loop keeps it out of the tick with windows; in lock-step (no period to plan by) a Sync
-# can arrive while the writer holds the GIL, and CPython makes a waiting thread wait one switch
-# interval (default 5 ms) before it asks for it. 100 us bounds that wait.
-SWITCH_INTERVAL_S = 1e-4
-
-
 def add_arguments(parser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
@@ -80,8 +73,6 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
                           recorder=rec, sync=sync, send_timeout_s=0.0 if udp else 0.0005)
     rt = RealtimeSettings(scenario.runtime)
     signals = signals or Signals()
-    if rec is not None:
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
