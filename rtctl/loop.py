@@ -27,7 +27,6 @@ Lock-step: one tick per Sync frame; the node's time is Sync.Tick x period, the s
 from __future__ import annotations
 
 import array
-import collections
 import ctypes
 import ctypes.util
 import gc
@@ -288,14 +287,14 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 # lock-step pacing of the flight recorder's writer (run_lockstep; firmware-sim's writer is not
 # paced: measured, windows there cost it a quarter of its throughput)
 LOCKSTEP_WRITER_WINDOW_US = 150.0
-WRITER_NS_PER_RECORD = 8000     # the writer's cost per record here (~140-180k records/s)
+WRITER_NS_PER_RECORD = 8000     # the writer's cost per queued entry here (~140-180k records/s)
 
 
 def open_lockstep_window(writer, window_us: float = LOCKSTEP_WRITER_WINDOW_US) -> None:
     """Let ``writer`` (a Recorder) write for ``window_us`` from now, plus the time its backlog
     takes: while the other side of a lock-step tick works, so that its answer finds the GIL free,
     and long enough that a burst of traffic is written rather than dropped."""
-    writer.open_window(time.monotonic_ns() + int(window_us * 1000) + writer._guard
+    writer.open_window(time.monotonic_ns() + int(window_us * 1000) + writer.guard_ns
                        + WRITER_NS_PER_RECORD * writer.backlog)
 
 
@@ -309,8 +308,7 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
     ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
     half: ``writer_window_us`` plus the time its backlog takes, so that the Sync finds the GIL
-    free (measured: Sync -> last command p99 225-270 us with a free-running writer, 155-195 us
-    with windows; README) and a burst of traffic still gets written, not dropped."""
+    free (README, lock-step speed) and a burst of traffic still gets written, not dropped."""
     recv = bus.recv
     ticks = 0
     last_k = -1

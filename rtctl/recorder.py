@@ -248,24 +248,11 @@ class Recorder:
         q.append((ch, log_time_ns, obj))
         return True
 
-    def put_many(self, ch: int, log_time_ns: int, objs: list) -> bool:
-        """Queue several records of one channel with one timestamp (a tick's CAN frames) in one
-        O(1) step; the writer writes them as separate messages, in order. A full queue drops
-        (and counts) them all."""
-        if not self._threaded:
-            return self._put_sync(-1 - ch, log_time_ns, objs)
-        q = self._q
-        if len(q) >= self._qmax:
-            for _ in objs:
-                next(self._drops)
-            return False
-        q.append((-1 - ch, log_time_ns, objs))
-        return True
-
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
-        ``group`` is a tuple of ``(ch, obj)`` (as ``put``) and ``(-1 - ch, objs)`` (as
-        ``put_many``) entries, written in order. A full queue drops (and counts) them all."""
+        ``group`` is a tuple of ``(ch, obj)`` entries (one record, as ``put``) and
+        ``(-1 - ch, objs)`` entries (each of the iterable ``objs`` a record of channel ``ch``),
+        written in order. A full queue drops (and counts) them all."""
         if not self._threaded:
             return self._put_sync(GROUP, log_time_ns, group)
         q = self._q
@@ -289,8 +276,13 @@ class Recorder:
         return ok
 
     @property
+    def guard_ns(self) -> int:
+        """A window ends this long before the wake-up given to ``open_window``."""
+        return self._guard
+
+    @property
     def backlog(self) -> int:
-        """Records queued, not yet written."""
+        """Entries queued, not yet written (a ``put`` or a whole ``put_group`` is one)."""
         return len(self._q)
 
     @property
@@ -305,7 +297,7 @@ class Recorder:
             for c, o in obj:
                 ok = self._write(c, t, o) and ok
             return ok
-        if ch < 0:                       # put_many: a list of records of channel -1 - ch
+        if ch < 0:                       # a put_group entry: records of channel -1 - ch
             ok = True
             for o in obj:
                 ok = self._write(-1 - ch, t, o) and ok

@@ -136,7 +136,7 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
     from rtctl.loop import LOCKSTEP_WRITER_WINDOW_US, WRITER_NS_PER_RECORD, run_lockstep
 
     class Writer:
-        _guard = 200_000
+        guard_ns = 200_000
         backlog = 0
 
         def __init__(self):
@@ -152,7 +152,7 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
     w = Writer()
     stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=w)
     assert stats["sync_ticks"] == 3 and len(w.windows) == 3
-    base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer._guard
+    base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer.guard_ns
     (first, _), *rest = w.windows
     assert base - 1e6 < first <= base                  # opened right after the tick (1 ms slack)
     for left, backlog in rest:

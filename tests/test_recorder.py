@@ -215,27 +215,6 @@ def test_bad_records_do_not_kill_the_writer(tmp_path):
 
 
 @pytest.mark.parametrize("threaded", [True, False])
-def test_put_many_writes_each_record_in_order_and_counts_drops(tmp_path, threaded):
-    p = tmp_path / "many.mcap"
-    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=threaded, queue_size=2)
-    ch = rec.register("/can/tx", encode=R.encode_can)
-    frames = [(0.5, 0x100 + i, False, bytes([i])) for i in range(5)]
-    if threaded:
-        rec._lock.acquire()                       # hold the writer: the queue fills
-        try:
-            assert rec.put_many(ch, 500, frames) and rec.put_many(ch, 501, frames)
-            assert not rec.put_many(ch, 502, frames)
-            assert rec.dropped == 5
-        finally:
-            rec._lock.release()
-    else:
-        assert rec.put_many(ch, 500, frames) and rec.put_many(ch, 501, frames)
-    rec.close()
-    got = [(t, loads(data)) for _, t, data in open_log(p).messages(["/can/tx"])]
-    assert [(t, m["id"], m["data"]) for t, m in got] == [(t, 0x100 + i, f"{i:02x}") for t in (500, 501) for i in range(5)]
-
-
-@pytest.mark.parametrize("threaded", [True, False])
 def test_put_group_writes_a_ticks_records_of_several_channels_and_counts_drops(tmp_path, threaded):
     p = tmp_path / "group.mcap"
     rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=threaded, queue_size=1)
