@@ -27,6 +27,7 @@ Lock-step: one tick per Sync frame; the node's time is Sync.Tick x period, the s
 from __future__ import annotations
 
 import array
+import collections
 import ctypes
 import ctypes.util
 import gc
@@ -147,7 +148,9 @@ class RealtimeSettings:
 class SlackReceiver:
     """Takes frames off ``bus`` in the windows ``open_window(wake_ns)`` opens (from now until
     ``guard_us`` before the loop's next wake-up) and calls ``handle(msg, arrival_s)`` for each,
-    in arrival order, holding ``lock``; the tick holds ``lock`` too, so the two never interleave."""
+    in arrival order, holding ``lock``; the tick holds ``lock`` too, so the two never interleave.
+    The lock is never held while recv waits (a thread descheduled in there would hold up the
+    tick): a frame that arrives as a window closes waits, with its arrival time, for the next."""
 
     def __init__(self, bus, handle, guard_us: float = 100.0, on_error=None):
         self._recv = bus.recv
@@ -158,6 +161,7 @@ class SlackReceiver:
         self._window = threading.Event()
         self._end = 0
         self._stop = False
+        self._pending: collections.deque = collections.deque()   # (frame, arrival ns) not yet handled
         self.frames = 0                     # frames handled
         self.errors = 0                     # bus errors on recv, exceptions from handle
         self.last_error: str | None = None
@@ -174,27 +178,46 @@ class SlackReceiver:
 
     def _run(self) -> None:
         recv, handle, lock, window, clock = self._recv, self._handle, self.lock, self._window, time.monotonic_ns
+        pending = self._pending
         while not self._stop:
             if not window.wait(0.1):
                 continue
             window.clear()
             end = self._end
             while not self._stop:
-                with lock:
-                    left = end - clock()    # read under the lock: the tick may have held it
-                    if left <= 0:
-                        break
-                    try:
-                        msg = recv(left / NS)
-                        if msg is not None:
-                            handle(msg, clock() / NS)
-                            self.frames += 1
-                    except Exception as exc:
-                        self.errors += 1
-                        self.last_error = f"{type(exc).__name__}: {exc}"
-                        if self._on_error is not None:
-                            self._on_error(exc, clock() / NS)
-                        break
+                if pending:
+                    with lock:
+                        if clock() >= end:  # a tick has begun or is about to: after it
+                            break
+                        self._handle_pending(handle, pending)
+                left = end - clock()
+                if left <= 0:
+                    break
+                try:                        # no lock held while recv waits
+                    msg = recv(left / NS)
+                except Exception as exc:
+                    with lock:
+                        self._failed(exc, clock())
+                    break
+                if msg is not None:
+                    pending.append((msg, clock()))
+
+    def _handle_pending(self, handle, pending) -> None:
+        """Hand the frames received so far to the node, in arrival order (lock held)."""
+        while pending:
+            msg, t = pending.popleft()
+            try:
+                handle(msg, t / NS)
+            except Exception as exc:        # a bug in the node: it must not end reception
+                self._failed(exc, t)
+            self.frames += 1
+
+    def _failed(self, exc: Exception, t_ns: int) -> None:
+        """Count and report a failure (lock held)."""
+        self.errors += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        if self._on_error is not None:
+            self._on_error(exc, t_ns / NS)
 
     def close(self) -> None:
         self._stop = True

@@ -122,3 +122,31 @@ def test_fixed_rate_loop_receives_between_ticks_and_keeps_every_frame():
     assert 15 <= node.ticks + stats["overruns"] <= 70          # 50 periods, generous bounds
     assert node.frames == list(range(50))                      # every frame, in order
     assert stats["rx_frames_in_slack"] == 50 and node.received_in_tick == 0
+
+
+def test_slack_receiver_never_holds_the_lock_while_it_waits_for_a_frame():
+    """A receiver descheduled inside recv must not hold up the tick: the tick gets the lock at
+    once even while the receiver waits on an empty bus, and a frame that came meanwhile is
+    handled after the tick, stamped with its arrival time."""
+    peer, bus = pair()
+    got = []
+    rx = SlackReceiver(bus, lambda msg, now: got.append((msg.data[0], now)))
+    try:
+        rx.open_window(time.monotonic_ns() + int(2.0 * NS))
+        time.sleep(0.2)                               # the receiver now waits in recv
+        assert rx.lock.acquire(timeout=0.05)          # a tick begins
+        try:
+            peer.send(frame(7))
+            t_sent = time.monotonic_ns() / NS
+            time.sleep(0.2)
+            assert got == []                          # not inside the tick
+        finally:
+            rx.lock.release()
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert got and got[0][0] == 7 and got[0][1] < t_sent + 0.1   # arrival, not handling time
+    finally:
+        rx.close()
+        peer.shutdown()
+        bus.shutdown()
