@@ -62,6 +62,8 @@ class Run:
         self.tmp = Path(tmp)
         self.ctl_log = self.tmp / "ctl.mcap"
         self.sim_log = self.tmp / "sim.mcap"
+        if EMULATED:    # a lock-step answer takes ms there: polling for it only burns emulated CPU
+            sets = ("runtime.lockstep_spin_us=0", "firmware.lockstep_spin_us=0", *sets)
         common = bus_args(transport) + [a for kv in sets for a in ("--set", kv)]
         sync = ["--sync"] if sim_mode == "lockstep" else []
         env = dict(os.environ, PYTHONUNBUFFERED="1")
