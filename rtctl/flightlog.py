@@ -1,7 +1,9 @@
 """What a run records, shared by `rtctl sim`, `rtctl demo`, `rtctl run` and `firmware-sim`.
 
-The tick hands the recorder one flat tuple (``tick_tuple``); the recorder's writer thread
-turns it into the ``rtctl.Tick`` dict. Metadata and attachments describe the run so that a
+`rtctl run` hands the recorder the tick's parts as they are (``tick_tuple``'s arguments: the
+tick's ControlOutput, counters, estimate; ``encode_tick_parts``), the in-process simulator a
+flat tuple (``tick_tuple``); the recorder's writer thread turns either into the ``rtctl.Tick``
+dict. Metadata and attachments describe the run so that a
 log file is self-contained: the resolved scenario, versions, host, rate, the DBC, the terrain.
 """
 from __future__ import annotations

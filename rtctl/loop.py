@@ -147,23 +147,26 @@ class RealtimeSettings:
 
 class SlackReceiver:
     """Takes frames off ``bus`` in the windows ``open_window(wake_ns)`` opens (from now until
-    ``guard_us`` before the loop's next wake-up) and calls ``handle(msg, arrival_s)`` for each,
-    in arrival order, holding ``lock``; the tick holds ``lock`` too, so the two never interleave.
-    The lock is never held while recv waits (a thread descheduled in there would hold up the
-    tick): a frame that arrives as a window closes waits, with its arrival time, for the next."""
+    ``guard_us`` before the loop's next wake-up) and calls ``handle(msg, t_s)`` for each, in bus
+    order, holding ``lock`` and only inside a window; the tick holds ``lock`` too, so the two
+    never interleave. ``t_s`` is when the frame was taken off the bus: its arrival, except for a
+    frame that waited through a tick (then the next window's start). The lock is never held
+    while recv waits (a thread descheduled in there would hold up the tick): a frame taken as a
+    window closes waits for the next. A recv that raises goes to ``on_error(exc, t_s)`` the same
+    way. Frames still on the bus when the loop ends are not handled."""
 
     def __init__(self, bus, handle, guard_us: float = 100.0, on_error=None):
         self._recv = bus.recv
         self._handle = handle
-        self._on_error = on_error           # on_error(exc, now_s): a recv that raised (bus error)
+        self._on_error = on_error           # on_error(exc, now_s): recv raised (a bus error)
         self._guard = int(guard_us * 1000)
         self.lock = threading.Lock()
         self._window = threading.Event()
         self._end = 0
         self._stop = False
-        self._pending: collections.deque = collections.deque()   # (frame, arrival ns) not yet handled
+        self._pending: collections.deque = collections.deque()   # (frame or recv error, ns) to handle
         self.frames = 0                     # frames handled
-        self.errors = 0                     # bus errors on recv, exceptions from handle
+        self.errors = 0                     # recv errors, and exceptions from handle (node bugs)
         self.last_error: str | None = None
         old = threading.stack_size(256 << 10)   # resident under mlockall: keep it small
         try:
@@ -177,7 +180,7 @@ class SlackReceiver:
         self._window.set()
 
     def _run(self) -> None:
-        recv, handle, lock, window, clock = self._recv, self._handle, self.lock, self._window, time.monotonic_ns
+        recv, lock, window, clock = self._recv, self.lock, self._window, time.monotonic_ns
         pending = self._pending
         while not self._stop:
             if not window.wait(0.1):
@@ -187,37 +190,44 @@ class SlackReceiver:
             while not self._stop:
                 if pending:
                     with lock:
-                        if clock() >= end:  # a tick has begun or is about to: after it
-                            break
-                        self._handle_pending(handle, pending)
+                        if not self._handle_pending(end):
+                            break           # a tick has begun or is about to: after it
                 left = end - clock()
                 if left <= 0:
                     break
                 try:                        # no lock held while recv waits
                     msg = recv(left / NS)
-                except Exception as exc:
+                except Exception as exc:    # a bus error: reported in order, inside a window,
+                    pending.append((exc, clock()))     # and this window ends (no busy retry)
                     with lock:
-                        self._failed(exc, clock())
+                        self._handle_pending(end)
                     break
                 if msg is not None:
                     pending.append((msg, clock()))
 
-    def _handle_pending(self, handle, pending) -> None:
-        """Hand the frames received so far to the node, in arrival order (lock held)."""
+    def _handle_pending(self, end: int) -> bool:
+        """Hand what was taken off the bus to the node, in order, until ``end`` (lock held);
+        False if the window closed first."""
+        pending, handle, clock = self._pending, self._handle, time.monotonic_ns
         while pending:
-            msg, t = pending.popleft()
+            if clock() >= end:
+                return False
+            item, t = pending.popleft()
             try:
-                handle(msg, t / NS)
-            except Exception as exc:        # a bug in the node: it must not end reception
-                self._failed(exc, t)
-            self.frames += 1
+                if isinstance(item, BaseException):     # recv raised: the bus
+                    self._note(item)
+                    if self._on_error is not None:
+                        self._on_error(item, t / NS)
+                else:
+                    self.frames += 1
+                    handle(item, t / NS)
+            except Exception as exc:        # a bug in the node: counted, reception goes on
+                self._note(exc)
+        return True
 
-    def _failed(self, exc: Exception, t_ns: int) -> None:
-        """Count and report a failure (lock held)."""
+    def _note(self, exc: BaseException) -> None:
         self.errors += 1
         self.last_error = f"{type(exc).__name__}: {exc}"
-        if self._on_error is not None:
-            self._on_error(exc, t_ns / NS)
 
     def close(self) -> None:
         self._stop = True
@@ -232,7 +242,8 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder) gets
     ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
     inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus and hands them to the node between
-    ticks; otherwise the tick drains the bus itself first."""
+    ticks (the first window opens after the first tick); otherwise the tick drains the bus
+    itself first."""
     period = int(round(period_s * NS))
     clock = time.monotonic_ns
     recv = bus.recv
@@ -283,15 +294,15 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 next_deadline += missed * period
             elif next_deadline - done > period // 2:
                 gc.collect(0)           # slack time: collect the young generation only
+            if node.stopped:
+                if stop_seen or exit_on_stop:
+                    break
+                if should_rearm():      # before the receiver's window opens: the node is ours
+                    node.rearm(now)
             if writer is not None:
                 writer.open_window(next_deadline - spin)
             if rx is not None:
                 rx.open_window(next_deadline - spin)
-            if node.stopped:
-                if stop_seen or exit_on_stop:
-                    break
-                if should_rearm():
-                    node.rearm(now)
             if end is not None and done >= end:
                 break
     finally:

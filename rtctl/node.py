@@ -10,7 +10,7 @@ State machine (the state and fault code go out in every CtrlStatus frame and int
   until a fresh estimate arrives; then RUNNING, and the trajectory's clock starts.
 - RUNNING: the control law. Faults: stale estimate (no newer estimate for
   ``runtime.stale_periods`` ticks, or one older than ``max_age_s``), invalid estimate frames
-  beyond ``invalid_limit`` per second, bus error (a send fails, error frames), tracking error
+  beyond ``invalid_limit`` per second, bus error (a send or a receive fails, error frames), tracking error
   beyond ``max_tracking_error_m``, the eta1 singularity while the reference moves faster than
   ``singular_speed`` for longer than ``singular_s``, an emergency stop frame, the drives
   reporting their watchdog tripped, a fault or a latched e-stop (DriveStatus).
@@ -202,7 +202,7 @@ class ControllerNode:
                 self._trip(now, FaultCode.DRIVE_FAULT, f"drives report fault {d.fault}")
         return None
 
-    def receive_failed(self, now: float, exc: Exception) -> None:
+    def receive_failed(self, exc: Exception, now: float) -> None:
         """The bus raised on receive (the slack-time receiver calls this): a bus error."""
         self.recv_failures += 1
         if self.state == RUNNING:

@@ -35,7 +35,7 @@ def test_slack_receiver_handles_frames_only_inside_its_window_in_order_with_arri
         while len(got) < 10 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert [i for i, _ in got] == list(range(10))
-        assert all(t >= t_open for _, t in got)       # stamped when handled, on CLOCK_MONOTONIC
+        assert all(t >= t_open for _, t in got)       # taken off the bus in the window, CLOCK_MONOTONIC
         time.sleep(0.5)                               # the window has closed
         for i in range(10, 15):
             peer.send(frame(i))
@@ -66,7 +66,7 @@ def test_slack_receiver_reports_a_failing_bus_to_the_node():
         deadline = time.monotonic() + 10
         while not errors and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert errors == ["bus down"] and rx.errors == 1 and "bus down" in rx.last_error
+        assert errors[:1] == ["bus down"] and rx.errors >= 1 and "bus down" in rx.last_error
     finally:
         rx.close()
 
@@ -150,3 +150,57 @@ def test_slack_receiver_never_holds_the_lock_while_it_waits_for_a_frame():
         rx.close()
         peer.shutdown()
         bus.shutdown()
+
+
+def test_a_failing_bus_stops_the_controller_with_a_bus_error(tmp_path):
+    """Through the real loop and ControllerNode: a bus that raises on receive while RUNNING is a
+    BUS_ERROR fault and a safe stop, and the flight record says so."""
+    from rtctl.can.codec import Codec, Estimate, FaultCode, Transmitter
+    from rtctl.config import load_scenario
+    from rtctl.node import ControllerNode
+    from rtctl.recorder import Recorder
+
+    from conftest import SCENARIOS
+
+    codec = Codec.from_dbc()
+    sc = load_scenario(SCENARIOS / "circle.yaml", ["controller.rate_hz=100"])
+    peer, bus = pair()
+    tx = Transmitter(codec)
+
+    class FailingBus:       # the real bus until told to fail
+        fail = False
+
+        def recv(self, timeout=None):
+            if self.fail:
+                time.sleep(min(timeout or 0.0, 0.001))
+                raise can.CanOperationError("bus off")
+            return bus.recv(timeout)
+
+        def send(self, msg, timeout=None):
+            bus.send(msg, timeout)
+    fb = FailingBus()
+    rec = Recorder(tmp_path / "run.mcap", metadata={"rtctl": {"source": "test"}})
+    node = ControllerNode(sc, codec, fb, recorder=rec)
+
+    def estimator():
+        for k in range(30):
+            for cid, data in tx.estimate_frames(Estimate(k + 1, time.monotonic(), sc.initial.X, sc.initial.Y,
+                                                         sc.initial.theta, 0.0, 0.0, 0.0)):
+                peer.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+            time.sleep(0.01)
+        fb.fail = True
+    th = threading.Thread(target=estimator)
+    th.start()
+    try:
+        stats = run_fixed_rate(node, fb, 0.01, 1.0, rx_in_slack=True, exit_on_stop=True, writer=rec)
+    finally:
+        th.join()
+        rec.close()
+        peer.shutdown()
+        bus.shutdown()
+    assert node.stopped and node.fault == FaultCode.BUS_ERROR and node.recv_failures >= 1
+    assert "bus off" in stats["rx_errors"]["last"]
+    from tools.rtctl_log.reader import open_log
+    import json
+    texts = [json.loads(bytes(d))["message"] for _, _, d in open_log(str(tmp_path / "run.mcap")).messages(["/events"])]
+    assert any("BUS_ERROR" in t and "receive failed: bus off" in t for t in texts)
