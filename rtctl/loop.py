@@ -341,8 +341,9 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
     ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
-    half: ``writer_window_us`` plus the time its backlog takes, so that the Sync finds the GIL
-    free (README, lock-step speed) and a burst of traffic still gets written, not dropped."""
+    half: ``writer_window_us`` plus the time its backlog takes, closed early when the next Sync
+    arrives, so that the tick finds the GIL free (README, lock-step speed) and a burst of
+    traffic still gets written, not dropped."""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -365,6 +366,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             sync_repeats += 1
             continue
         last_k = k
+        if writer is not None:          # the tick begins: the writer stops after its record in hand
+            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s

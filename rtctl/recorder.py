@@ -344,6 +344,13 @@ class Recorder:
             self._window_end = wake_ns - self._guard
             self._window.set()
 
+    def close_window(self) -> None:
+        """End the open window now (lock-step: the next tick has begun); the writer stops after
+        the record in hand."""
+        with self._gate:
+            if self._window_end is not None:
+                self._window_end = 0
+
     def _run(self) -> None:
         """Writer thread: drain in small batches so that the GIL is never held long, sleep
         briefly when idle (or wait for the loop's next window), flush on time. Survives I/O errors
@@ -375,7 +382,7 @@ class Recorder:
                     with self._lock:    # first, while the window has the most time left
                         self._flush()
                 k = 0
-                while q and clock() < end:
+                while q and clock() < (self._window_end or 0):   # re-read: close_window, close end it early
                     with self._lock:
                         write(*popleft())
                     k += 1

@@ -141,6 +141,11 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
 
         def __init__(self):
             self.windows = []
+            self.closed = 0
+
+        def close_window(self):                 # each Sync ends the window the last tick opened
+            assert self.closed == len(self.windows)
+            self.closed += 1
 
         def open_window(self, wake_ns):
             self.windows.append((wake_ns - time.monotonic_ns(), self.backlog))
@@ -151,7 +156,7 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
         b.send([b.tx.frame("Sync", (k, b.T))])
     w = Writer()
     stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=w)
-    assert stats["sync_ticks"] == 3 and len(w.windows) == 3
+    assert stats["sync_ticks"] == 3 and len(w.windows) == 3 and w.closed == 3
     base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer.guard_ns
     (first, _), *rest = w.windows
     assert base - 1e6 < first <= base                  # opened right after the tick (1 ms slack)

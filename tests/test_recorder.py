@@ -328,3 +328,23 @@ def test_truncation_at_every_point_is_recovered_or_rejected_cleanly(tmp_path):
         assert len(ks) >= prev
         prev = len(ks)
     assert prev > 250
+
+
+def test_close_window_stops_the_writer_until_the_next_window(tmp_path):
+    p = tmp_path / "win.mcap"
+    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, idle_s=5.0)   # no idle fallback here
+    ch = rec.register("/can/rx", encode=R.encode_can)
+    rec.open_window(time.monotonic_ns() + 10 ** 9)
+    rec.close_window()
+    time.sleep(0.05)                                   # let the writer see the closed window
+    for i in range(50):
+        rec.put(ch, i, (0.0, 1, False, b"\x01"))
+    time.sleep(0.2)
+    assert rec.backlog == 50                           # nothing written outside a window
+    rec.open_window(time.monotonic_ns() + 10 ** 9)
+    deadline = time.monotonic() + 10
+    while rec.backlog and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert rec.backlog == 0
+    rec.close()
+    assert rec.write_errors == 0 and summarize(str(p))["can"]["rx"] == 50
