@@ -15,6 +15,7 @@ runtime:
   cpu: 1
   mlockall: true
   dma_latency: true
+  spin_us: 200               # sleep to 200 us before each deadline, then spin: on time to ~2 us at p99
   stale_periods: 50          # 100 ms at 500 Hz without a newer estimate: stop
   max_age_s: 0.3             # an estimate older than this: stop
   max_tracking_error_m: 1.0
