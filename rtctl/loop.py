@@ -341,9 +341,9 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
     ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
-    half: ``writer_window_us`` plus the time its backlog takes, closed early when the next Sync
-    arrives, so that the tick finds the GIL free (README, lock-step speed) and a burst of
-    traffic still gets written, not dropped."""
+    half: ``writer_window_us`` plus the time its backlog takes, closed early by the simulator's
+    first frame of the next tick, so that the estimate frames, the Sync and the tick find the
+    GIL free (README, lock-step speed) and a burst of traffic still gets written, not dropped."""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -351,40 +351,58 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     stop_seen = False
     last_sync = time.monotonic()
     wait = start_timeout_s
-    round_trip = array.array("d", bytes(8 * 200_000))   # us, Sync arrival -> last frame sent
+    # us per tick: from taking the frame that completed the estimate in use off the bus, and from
+    # the Sync's, to the last command frame sent
+    round_trip = array.array("d", bytes(8 * 200_000))
+    sync_to_send = array.array("d", bytes(8 * 200_000))
+    clock = time.perf_counter_ns
+    t_est = None
+    n_rt = 0
+    own_ids = frozenset(node.tx.tick_ids)     # our own frames (udp_multicast echoes them)
     while True:
         msg = recv_polling(recv, wait, poll_s)
+        t_rx = clock()
         if msg is None or time.monotonic() - last_sync > wait:
             break
         if should_stop() and ticks == 0:
             break
+        if writer is not None and msg.arbitration_id not in own_ids:
+            writer.close_window()       # the simulator's next tick has begun: the GIL is ours
         now_guess = (node.last_sync_tick or 0) * period_s
+        est = node.est
         k = node.receive(msg, now_guess)
+        if node.est is not est:
+            t_est = t_rx
         if k is None:
             continue
         if k <= last_k:
             sync_repeats += 1
             continue
         last_k = k
-        if writer is not None:          # the tick begins: the writer stops after its record in hand
-            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s
         if not stop_seen and should_stop():
             node.request_stop()
             stop_seen = True
-        t0 = time.perf_counter_ns()
+        t0 = clock()
         node.tick(now, sync_tick=k)
-        dt = time.perf_counter_ns() - t0
-        node.record(now, None, dt / NS)
+        t1 = clock()
+        node.record(now, None, (t1 - t0) / NS)
         if writer is not None:          # the writer works while the simulator steps
             open_lockstep_window(writer, writer_window_us)
-        if ticks < len(round_trip):
-            round_trip[ticks] = dt / 1000.0
+        if ticks < len(sync_to_send):
+            sync_to_send[ticks] = (t1 - t_rx) / 1000.0
+            if t_est is not None:       # a tick whose estimate came in since the last tick
+                round_trip[n_rt] = (t1 - t_est) / 1000.0
+                n_rt += 1
+        t_est = None
         ticks += 1
         if node.stopped and (stop_seen or exit_on_stop):
             break
-    rt = sorted(round_trip[:min(ticks, len(round_trip))])
-    q = (lambda p: rt[min(len(rt) - 1, int(p * len(rt)))]) if rt else (lambda p: None)
-    return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6, "round_trip_us": {"p50": q(0.5), "p99": q(0.99), "max": rt[-1] if rt else None}}
+    def dist(xs, n):
+        xs = sorted(xs[:min(n, len(xs))])
+        return {"p50": xs[len(xs) // 2], "p99": xs[min(len(xs) - 1, int(0.99 * len(xs)))], "max": xs[-1]} if xs \
+            else {"p50": None, "p99": None, "max": None}
+    return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6,
+            "round_trip_us": dict(dist(round_trip, n_rt), ticks=n_rt), "sync_to_send_us": dist(sync_to_send, ticks)}

@@ -121,6 +121,9 @@ def test_lockstep_runs_a_repeated_sync_once():
         b.send([b.tx.frame("Sync", (k, b.T))])
     stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0)
     assert stats["sync_ticks"] == 3 and stats["sync_repeats"] == 2
+    # the estimate -> commands round trip counts only the tick that had a new estimate
+    assert stats["round_trip_us"]["ticks"] == 1 and stats["round_trip_us"]["p50"] > 0
+    assert stats["sync_to_send_us"]["p50"] > 0
     ticks = []
     msg = b.peer.recv(0.0)
     while msg is not None:
@@ -141,13 +144,13 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
 
         def __init__(self):
             self.windows = []
-            self.closed = 0
+            self.events = []
 
-        def close_window(self):                 # each Sync ends the window the last tick opened
-            assert self.closed == len(self.windows)
-            self.closed += 1
+        def close_window(self):                 # the simulator's frames end the window
+            self.events.append("close")
 
         def open_window(self, wake_ns):
+            self.events.append("open")
             self.windows.append((wake_ns - time.monotonic_ns(), self.backlog))
             self.backlog = 1000                 # from the second tick on: a backlog
     b = Bench()
@@ -156,7 +159,9 @@ def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
         b.send([b.tx.frame("Sync", (k, b.T))])
     w = Writer()
     stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=w)
-    assert stats["sync_ticks"] == 3 and len(w.windows) == 3 and w.closed == 3
+    assert stats["sync_ticks"] == 3 and len(w.windows) == 3
+    # every tick's window is closed again by the next tick's frames before that tick runs
+    assert "".join(e[0] for e in w.events).startswith("c") and "oo" not in "".join(e[0] for e in w.events)
     base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer.guard_ns
     (first, _), *rest = w.windows
     assert base - 1e6 < first <= base                  # opened right after the tick (1 ms slack)

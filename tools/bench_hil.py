@@ -4,9 +4,9 @@
 2. lock-step HIL throughput over udp_multicast at 1 kHz, `rtctl run --sync` against
    `firmware-sim --mode lockstep` as two processes, as a real-time factor (no logs: the
    throughput of the loop itself), and the same with both flight records on;
-3. inside `rtctl run`: from the arrival of the tick's last frame (the Sync, after the estimate
-   set) to the last command frame sent -- validation, the law, the codec, five sends -- p50 and
-   p99, from the controller's own log of that run.
+3. inside `rtctl run`: from taking the estimate frame that completed the set in use off the bus
+   to the last command frame sent (the Sync's receive, validation, the law, the codec, five
+   sends), p50 and p99, from the controller's own statistics of that run; and from the Sync.
 
 Run: .venv/bin/python tools/bench_hil.py [--seconds 10]
 """
@@ -65,10 +65,12 @@ def main(argv=None):
     for name, s in (("no logs", plain), ("both flight records on", logged)):
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
               f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")
-    print("\n== inside rtctl run: Sync arrival (estimate set complete) -> last command frame sent")
+    print("\n== inside rtctl run: the estimate set's last frame taken off the bus -> last command frame sent"
+          " (in brackets: from the Sync)")
     for name, s in (("no logs", plain), ("both flight records on", logged)):
-        r = s["controller"]["round_trip_us"]
-        print(f"{name:>24}: p50 {r['p50']:.0f} us   p99 {r['p99']:.0f} us   max {r['max']:.0f} us")
+        r, y = s["controller"]["round_trip_us"], s["controller"]["sync_to_send_us"]
+        print(f"{name:>24}: p50 {r['p50']:.0f} us   p99 {r['p99']:.0f} us   max {r['max']:.0f} us   "
+              f"(p50 {y['p50']:.0f}, p99 {y['p99']:.0f})")
 
 
 if __name__ == "__main__":
