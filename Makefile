@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python tools/bench_hil.py
 	$(BIN)/python tools/bench_recorder.py
 	$(BIN)/python tools/bench_transport.py
+	$(BIN)/python tools/bench_lockstep_cpu.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
