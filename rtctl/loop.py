@@ -341,9 +341,10 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
     ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
-    half: ``writer_window_us`` plus the time its backlog takes, closed early by the simulator's
-    first frame of the next tick, so that the estimate frames, the Sync and the tick find the
-    GIL free (README, lock-step speed) and a burst of traffic still gets written, not dropped."""
+    half: ``writer_window_us`` plus the time its backlog takes, closed early when the next Sync
+    arrives, so that the tick finds the GIL free (README, lock-step speed) and a burst of
+    traffic still gets written, not dropped. (Closing it at the simulator's first frame instead
+    starved the writer under a cangen flood: every flood frame closed the window.)"""
     recv = bus.recv
     ticks = 0
     last_k = -1
@@ -358,7 +359,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     clock = time.perf_counter_ns
     t_est = None
     n_rt = 0
-    own_ids = frozenset(node.tx.tick_ids)     # our own frames (udp_multicast echoes them)
     while True:
         msg = recv_polling(recv, wait, poll_s)
         t_rx = clock()
@@ -366,8 +366,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             break
         if should_stop() and ticks == 0:
             break
-        if writer is not None and msg.arbitration_id not in own_ids:
-            writer.close_window()       # the simulator's next tick has begun: the GIL is ours
         now_guess = (node.last_sync_tick or 0) * period_s
         est = node.est
         k = node.receive(msg, now_guess)
@@ -379,6 +377,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             sync_repeats += 1
             continue
         last_k = k
+        if writer is not None:          # the tick begins: the writer stops after its record in hand
+            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s

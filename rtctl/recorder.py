@@ -29,7 +29,7 @@ Why it is built this way:
   ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
   piles up. Lock-step (``rtctl.loop.run_lockstep``) opens a window after each tick too, for
   the time the simulator's half of the tick takes, longer when records are queued, and the
-  simulator's first frame of the next tick closes it (``close_window``).
+  next Sync closes it (``close_window``).
 * Chunks: zstandard releases the GIL while it compresses, but python-mcap's closing of a chunk
   (joining the records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500
   records of 0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is

@@ -77,8 +77,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
                                       exit_on_stop=exit_on_stop,
-                                      poll_s=poll_budget_s(scenario.runtime.lockstep_spin_us),
-                                      writer=rec)
+                                      poll_s=poll_budget_s(scenario.runtime.lockstep_spin_us))
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
