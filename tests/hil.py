@@ -80,8 +80,8 @@ class Run:
             sim_out, sim_err = self.sim.communicate(timeout=timeout)
         finally:
             if self.ctl.poll() is None:
-                try:
-                    self.ctl.wait(timeout=10)
+                try:    # under emulation the controller may still be writing its flight record
+                    self.ctl.wait(timeout=60 if EMULATED else 10)
                 except subprocess.TimeoutExpired:
                     self.ctl.send_signal(signal.SIGTERM)
         ctl_out, ctl_err = self.ctl.communicate(timeout=30)
