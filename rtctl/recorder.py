@@ -61,9 +61,8 @@ import threading
 import time
 from typing import Any, Callable, Iterable
 
-from mcap.writer import CompressionType, IndexType, Writer
-
 from rtctl import schemas
+from rtctl.mcapwriter import ChunkedWriter
 
 try:  # optional fast path, see module docstring
     import orjson
@@ -164,8 +163,7 @@ class Recorder:
         # a window with time left); mcap's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
         self._pending = 0                   # bytes in the open chunk
-        self._w = Writer(self._file, chunk_size=2 * int(chunk_size), compression=CompressionType.ZSTD,
-                         index_types=IndexType.ALL & ~IndexType.MESSAGE)
+        self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size))
         self._w.start(profile=profile, library="rtctl.recorder")
         for name, data in (metadata or {}).items():
             self._w.add_metadata(name, {str(k): v if isinstance(v, str) else str(v) for k, v in data.items()})
@@ -293,35 +291,43 @@ class Recorder:
 
     # -- writer side
     def _write(self, ch: int, t: int, obj: Any) -> bool:
-        if ch is GROUP:                  # put_group: (ch, obj) entries
-            ok = True
-            for c, o in obj:
-                ok = self._write(c, t, o) and ok
-            return ok
-        if ch < 0:                       # a put_group entry: records of channel -1 - ch
-            ok = True
-            for o in obj:
-                ok = self._write(-1 - ch, t, o) and ok
-            return ok
-        try:
-            cid, encode = self._channels[ch]
-            data = dumps(encode(obj) if encode is not None else obj)
-            self._w.add_message(channel_id=cid, log_time=t, data=data, publish_time=t)
-            self._pending += len(data)
-        except Exception as e:  # a bad record must not kill the recorder
-            self.write_errors += 1
-            self.last_error = f"{type(e).__name__}: {e}"
-            return False
-        if t > self._t_last:
-            self._t_last = t
-        if self._t0 is None:
-            self._t0 = t
-        if self._next_stats is None:
-            self._next_stats = t + self._stats_every
-        elif t >= self._next_stats:
-            self._next_stats = t + self._stats_every
-            self._write_stats()
-        return True
+        """Encode and write one queue entry (a record, or a put_group's records, all at ``t``);
+        False if any record of it failed. The writer's hot loop: one pass, no recursion."""
+        channels, add, n_ok, failed = self._channels, self._w.add_message, 0, False
+        for c, o in (obj if ch is GROUP else ((ch, obj),)):
+            if c < 0:                   # a put_group entry: the records ``o`` of channel -1 - c
+                c, recs = -1 - c, o
+            else:
+                recs = (o,)
+            try:
+                cid, encode = channels[c]
+            except (IndexError, TypeError) as e:    # not a handle from register()
+                self.write_errors += 1
+                self.last_error = f"{type(e).__name__}: {e}"
+                failed = True
+                continue
+            for r in recs:
+                try:
+                    data = dumps(encode(r) if encode is not None else r)
+                    add(cid, t, data, t)
+                except Exception as e:  # a bad record must not kill the recorder
+                    self.write_errors += 1
+                    self.last_error = f"{type(e).__name__}: {e}"
+                    failed = True
+                    continue
+                self._pending += len(data)
+                n_ok += 1
+        if n_ok:
+            if t > self._t_last:
+                self._t_last = t
+            if self._t0 is None:
+                self._t0 = t
+            if self._next_stats is None:
+                self._next_stats = t + self._stats_every
+            elif t >= self._next_stats:
+                self._next_stats = t + self._stats_every
+                self._write_stats()
+        return not failed
 
     def _write_stats(self) -> None:
         t = self._t_last

@@ -79,12 +79,16 @@ class Run:
         try:
             sim_out, sim_err = self.sim.communicate(timeout=timeout)
         finally:
+            t_sim_end = time.monotonic()
+            self.ctl_sigterm = False
             if self.ctl.poll() is None:
                 try:    # under emulation the controller may still be writing its flight record
                     self.ctl.wait(timeout=60 if EMULATED else 10)
                 except subprocess.TimeoutExpired:
+                    self.ctl_sigterm = True
                     self.ctl.send_signal(signal.SIGTERM)
         ctl_out, ctl_err = self.ctl.communicate(timeout=30)
+        self.ctl_lag_s = time.monotonic() - t_sim_end     # how long the controller outlived the simulator
         self.ctl_rc, self.sim_rc = self.ctl.returncode, self.sim.returncode
         self.ctl_err, self.sim_err = ctl_err, sim_err
         return _last_json(ctl_out, ctl_err), _last_json(sim_out, sim_err)

@@ -116,7 +116,7 @@ def test_cangen_flood_is_rejected_while_tracking_goes_on(tmp_path):
         flood.terminate()
         flood.wait(timeout=10)
     assert sim["ended"] == "complete"
-    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
+    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE", (run.ctl_lag_s, run.ctl_sigterm, ctl, run.ctl_err[-3000:])
     assert ctl["rejected"].get("unknown_id", 0) > 100            # the flood, counted
     ref = simulate(load_scenario(short_paper(tmp_path, seconds=2.0)), wire=True)
     # tracking as without the flood (to 2 mm: measured 0.3 mm; a random frame that lands on one

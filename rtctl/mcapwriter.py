@@ -1,0 +1,187 @@
+"""A chunked MCAP writer whose per-message cost is one ``struct.pack``.
+
+Why not ``mcap.writer.Writer`` alone: its ``add_message`` builds a ``Message`` dataclass, a
+per-channel message index entry and then writes the record field by field through
+``RecordBuilder`` (seven Python calls and seeks): about 3 us a message on these machines, the
+largest single cost of the flight-record writer (``tools/bench_recorder.py`` prints both). The
+recorder's writer thread shares the GIL with the real-time loop, so that time is taken from
+the tick's process.
+
+This writer keeps the same interface (``start``, ``register_schema``, ``register_channel``,
+``add_metadata``, ``add_attachment``, ``add_message``, ``flush``, ``finish``) and the same file
+layout as ``Writer(compression=ZSTD, index_types=ALL & ~MESSAGE)``; every record but the
+messages is serialized by the ``mcap.records`` classes themselves. Message records are packed
+into the open chunk with one ``struct.pack`` of the fixed header; chunks are compressed with
+zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
+``chunk_size``. Schemas and channels go to the data section when registered (the spec allows
+them there or in chunks), so a truncated file has them ahead of any chunk that uses them.
+"""
+from __future__ import annotations
+
+import struct
+import zlib
+from collections import defaultdict
+
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
+                          Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.writer import MCAP0_MAGIC
+
+__all__ = ["ChunkedWriter"]
+
+# opcode, record length, channel id, sequence, log time, publish time; then the data
+_MESSAGE = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follows its 9-byte prefix
+
+
+class ChunkedWriter:
+    """Writes an MCAP file to the binary stream ``stream`` (not closed by ``finish``)."""
+
+    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 3):
+        self._out = stream
+        self._chunk_size = int(chunk_size)
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        self._rb = RecordBuilder()
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: defaultdict[int, int] = defaultdict(int)
+        self._n_messages = 0
+        self._n_attachments = self._n_metadata = 0
+        self._t_first: int | None = None    # over the whole file
+        self._t_last = 0
+        self._parts: list[bytes] = []       # the open chunk's records
+        self._chunk_bytes = 0
+        self._chunk_t0: int | None = None
+        self._chunk_t1 = 0
+
+    # -- records outside chunks
+    def _emit(self) -> None:
+        self._out.write(self._rb.end())
+
+    def start(self, profile: str = "", library: str = "rtctl") -> None:
+        self._out.write(MCAP0_MAGIC)
+        Header(profile=profile, library=library).write(self._rb)
+        self._emit()
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self._schemas) + 1
+        schema = self._schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
+        schema.write(self._rb)
+        self._emit()
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict | None = None) -> int:
+        cid = len(self._channels) + 1
+        channel = self._channels[cid] = Channel(id=cid, topic=topic, message_encoding=message_encoding,
+                                                schema_id=schema_id, metadata=dict(metadata or {}))
+        channel.write(self._rb)
+        self._emit()
+        return cid
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        offset = self._out.tell()
+        Metadata(name=name, metadata=data).write(self._rb)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=self._rb.count, name=name))
+        self._n_metadata += 1
+        self._emit()
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
+        offset = self._out.tell()
+        Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type,
+                   data=data).write(self._rb)
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=self._rb.count, create_time=create_time, log_time=log_time,
+            data_size=len(data), name=name, media_type=media_type))
+        self._n_attachments += 1
+        self._emit()
+
+    # -- messages
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        parts = self._parts
+        parts.append(_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
+                                   log_time, publish_time))
+        parts.append(data)
+        self._chunk_bytes += _MESSAGE.size + len(data)
+        self._counts[channel_id] += 1
+        t0 = self._chunk_t0
+        if t0 is None or log_time < t0:
+            self._chunk_t0 = log_time
+        if log_time > self._chunk_t1:
+            self._chunk_t1 = log_time
+        if self._chunk_bytes > self._chunk_size:
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        if not self._parts:
+            return
+        data = b"".join(self._parts)
+        n = len(self._parts) // 2
+        self._parts = []
+        self._chunk_bytes = 0
+        t0, t1 = self._chunk_t0, self._chunk_t1
+        self._chunk_t0, self._chunk_t1 = None, 0
+        compressed = self._zstd.compress(data)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
+                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        offset = self._out.tell()
+        chunk.write(self._rb)
+        length = self._rb.count
+        self._emit()
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=length,
+            message_index_offsets={}, message_index_length=0, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=len(data)))
+        self._n_messages += n
+        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+        self._t_last = max(self._t_last, t1)
+
+    def flush(self) -> None:
+        """Close the open chunk, write it and flush the stream (to the OS, no fsync)."""
+        self._close_chunk()
+        self._out.flush()
+
+    # -- the end
+    def finish(self) -> None:
+        """The last chunk, DataEnd, the summary (schemas, channels, statistics, chunk,
+        attachment and metadata indexes), summary offsets and the footer."""
+        self._close_chunk()
+        DataEnd(data_section_crc=0).write(self._rb)
+        self._emit()
+        summary_start = self._out.tell()
+        rb = RecordBuilder()
+        offsets = []
+
+        def group(opcode, records):
+            start = rb.count
+            for r in records:
+                r.write(rb)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=rb.count - start))
+
+        group(Opcode.SCHEMA, self._schemas.values())
+        group(Opcode.CHANNEL, self._channels.values())
+        group(Opcode.STATISTICS, [Statistics(
+            message_count=self._n_messages, schema_count=len(self._schemas), channel_count=len(self._channels),
+            attachment_count=self._n_attachments, metadata_count=self._n_metadata,
+            chunk_count=len(self._chunk_indexes), message_start_time=self._t_first or 0,
+            message_end_time=self._t_last, channel_message_counts=dict(self._counts))])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + rb.count
+        for o in offsets:
+            o.write(rb)
+        summary = rb.end()
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start),
+                         zlib.crc32(summary))
+        self._out.write(summary)
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(self._rb)
+        self._emit()
+        self._out.write(MCAP0_MAGIC)
+        self._out.flush()
