@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
             from rtctl.flightlog import run_attachments, run_metadata
             from rtctl.recorder import Recorder
             rec = Recorder(args.log, metadata=run_metadata(scenario, "firmware-sim", mode=args.mode),
-                           attachments=run_attachments(scenario, node.terrain.base), threaded=True)
+                           attachments=run_attachments(scenario, node.terrain.base), threaded=True,
+                           inline=args.mode == "lockstep")   # lock-step writes while it waits
             node.set_recorder(rec, time.monotonic() if args.mode == "realtime" else 0.0)
         stop = lambda: bool(stopping)  # noqa: E731
         t_wall = time.monotonic()

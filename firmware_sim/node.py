@@ -48,7 +48,7 @@ from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveF
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import recv_polling, sleep_until
+from rtctl.loop import LockstepGC, recv_writing, sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -502,14 +502,16 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
     """Lock-step: receive until the controller has answered tick k (its torque set or its
     CtrlStatus with Tick >= k), or ``timeout`` s of wall time passed. Frames are stamped with
     the tick's bus time. Waits in slices of <= 50 ms so that a signal is seen; ``poll_s``: poll
-    that long before each sleeping recv (rtctl.loop.recv_polling)."""
+    that long before each sleeping recv (rtctl.loop.recv_polling). A recorder made with
+    ``inline=True`` is written while we wait (rtctl.loop.recv_writing)."""
+    writer = node.rec if node.rec is not None and node.rec.inline else None
     deadline = clock() + timeout
     recv, now = node.node.bus.recv, node.now
     while node.answered < k:
         left = deadline - clock()
         if stop():
             return False
-        msg = recv_polling(recv, min(max(left, 0.0), 0.05), poll_s)   # timeout 0 still takes what is queued
+        msg = recv_writing(recv, min(max(left, 0.0), 0.05), poll_s, writer)   # timeout 0 still takes what is queued
         if msg is not None:
             node.receive(msg, now)
         elif left <= 0:
@@ -523,12 +525,18 @@ def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False
     "complete", "signal", "start_timeout" (no controller ever answered Sync 0),
     "lockstep_timeout" (``max_timeouts`` ticks in a row unanswered) or "controller_stopped"
     (unanswered after the controller reported STOPPED: it went quiet on purpose)."""
+    with LockstepGC() as collector:
+        return _lockstep(node, stop, max_timeouts, start_timeout, clock, poll_s, collector)
+
+
+def _lockstep(node: FirmwareNode, stop, max_timeouts, start_timeout, clock, poll_s, collector) -> str:
     timeout = node.sc.firmware.lockstep_timeout_s
     consecutive = 0
     for k in range(node.n_ticks):
         if stop():
             return "signal"
         node.lockstep_begin(k)
+        collector.idle(k)               # the controller computes tick k now
         if k == 0:
             give_up = clock() + start_timeout
             while not wait_answer(node, 0, min(0.2, timeout), stop, clock):

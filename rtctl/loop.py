@@ -97,6 +97,48 @@ def recv_polling(recv, timeout: float, poll_s: float):
     return recv(timeout)
 
 
+WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices this long
+
+
+def recv_writing(recv, timeout: float, poll_s: float, writer=None):
+    """:func:`recv_polling`, but first, while nothing is on the bus, let ``writer`` (a Recorder
+    with ``inline=True``, or None) write its queue in slices of ``WRITE_SLICE_NS``, checking the
+    bus between slices: lock-step's own flight record is written in the time this side waits
+    for the other, by this thread, so no writer thread competes for the GIL and a core."""
+    if writer is not None:
+        while True:
+            msg = recv(0.0)
+            if msg is not None:
+                return msg
+            if not writer.write_for(WRITE_SLICE_NS):
+                break
+    return recv_polling(recv, timeout, poll_s)
+
+
+class LockstepGC:
+    """No collection can start inside a lock-step tick: everything alive at the start is frozen
+    (never scanned again) and automatic collection is off; ``idle(k)`` collects the young
+    generation every ``every`` ticks, called while this side waits for the other. (With the
+    collector on, a tick now and then took a full collection of the flight-record queue: 30 ms.)"""
+
+    def __init__(self, every: int = 64):
+        self.every = every
+
+    def __enter__(self) -> "LockstepGC":
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def idle(self, k: int) -> None:
+        if k % self.every == 0:
+            gc.collect(0)
+
+    def __exit__(self, *exc) -> None:
+        gc.enable()
+        gc.unfreeze()
+
+
 def warn(msg: str) -> None:
     print(f"rtctl run: warning: {msg}", file=sys.stderr)
 
@@ -318,34 +360,23 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     return stats
 
 
-# lock-step pacing of the flight recorder's writer (run_lockstep; firmware-sim's writer is not
-# paced: measured, windows there cost it a quarter of its throughput)
-LOCKSTEP_WRITER_WINDOW_US = 150.0
-WRITER_NS_PER_RECORD = 8000     # the writer's cost per queued entry here (~140-180k records/s)
-
-
-def open_lockstep_window(writer, window_us: float = LOCKSTEP_WRITER_WINDOW_US) -> None:
-    """Let ``writer`` (a Recorder) write for ``window_us`` from now, plus the time its backlog
-    takes: while the other side of a lock-step tick works, so that its answer finds the GIL free,
-    and long enough that a burst of traffic is written rather than dropped."""
-    writer.open_window(time.monotonic_ns() + int(window_us * 1000) + writer.guard_ns
-                       + WRITER_NS_PER_RECORD * writer.backlog)
-
-
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
                  exit_on_stop: bool = False, start_timeout_s: float = 120.0, poll_s: float = 0.0,
-                 writer=None, writer_window_us: float = LOCKSTEP_WRITER_WINDOW_US) -> dict:
+                 writer=None) -> dict:
     """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
     whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
     tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
-    ``writer`` (the recorder) writes in a window after each tick, while the simulator does its
-    half: ``writer_window_us`` plus the time its backlog takes, closed early when the next Sync
-    arrives, so that the tick finds the GIL free (README, lock-step speed) and a burst of
-    traffic still gets written, not dropped. (Closing it at the simulator's first frame instead
-    starved the writer under a cangen flood: every flood frame closed the window.)"""
-    recv = bus.recv
+    ``writer`` (a Recorder with ``inline=True``) is written by this loop while it waits for the
+    simulator (:func:`recv_writing`); no collection runs inside a tick (:class:`LockstepGC`)."""
+    with LockstepGC() as collector:
+        return _lockstep(node, bus.recv, period_s, timeout_s, should_stop, exit_on_stop, start_timeout_s, poll_s,
+                         writer, collector)
+
+
+def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_timeout_s, poll_s, writer,
+              collector) -> dict:
     ticks = 0
     last_k = -1
     sync_repeats = 0
@@ -360,7 +391,7 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     t_est = None
     n_rt = 0
     while True:
-        msg = recv_polling(recv, wait, poll_s)
+        msg = recv_writing(recv, wait, poll_s, writer)
         t_rx = clock()
         if msg is None or time.monotonic() - last_sync > wait:
             break
@@ -377,8 +408,6 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
             sync_repeats += 1
             continue
         last_k = k
-        if writer is not None:          # the tick begins: the writer stops after its record in hand
-            writer.close_window()
         last_sync = time.monotonic()
         wait = timeout_s
         now = k * period_s
@@ -389,8 +418,7 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
         node.tick(now, sync_tick=k)
         t1 = clock()
         node.record(now, None, (t1 - t0) / NS)
-        if writer is not None:          # the writer works while the simulator steps
-            open_lockstep_window(writer, writer_window_us)
+        collector.idle(ticks)           # the simulator steps now
         if ticks < len(sync_to_send):
             sync_to_send[ticks] = (t1 - t_rx) / 1000.0
             if t_est is not None:       # a tick whose estimate came in since the last tick

@@ -15,10 +15,17 @@ into the open chunk with one ``struct.pack`` of the fixed header; chunks are com
 zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
 ``chunk_size``. Schemas and channels go to the data section when registered (the spec allows
 them there or in chunks), so a truncated file has them ahead of any chunk that uses them.
+
+``background=True``: a closed chunk is joined, compressed and written by a worker thread, in
+order, so that the thread adding messages (a lock-step loop writing its own flight record in
+the time it waits for the other side) never spends the ~0.3 ms a 128 kB chunk takes. Errors
+there (disk full) are counted in ``errors``; ``finish`` waits for the worker.
 """
 from __future__ import annotations
 
+import queue
 import struct
+import threading
 import zlib
 from collections import defaultdict
 
@@ -39,8 +46,11 @@ _MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follow
 class ChunkedWriter:
     """Writes an MCAP file to the binary stream ``stream`` (not closed by ``finish``)."""
 
-    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 3):
+    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 3, background: bool = False):
         self._out = stream
+        self._io = threading.Lock()         # the stream and the indexes: the caller vs the worker
+        self.errors = 0
+        self.last_error: str | None = None
         self._chunk_size = int(chunk_size)
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._rb = RecordBuilder()
@@ -58,10 +68,16 @@ class ChunkedWriter:
         self._chunk_bytes = 0
         self._chunk_t0: int | None = None
         self._chunk_t1 = 0
+        self._jobs: queue.SimpleQueue | None = None
+        if background:
+            self._jobs = queue.SimpleQueue()
+            self._worker = threading.Thread(target=self._work, name="rtctl-mcap-chunks", daemon=True)
+            self._worker.start()
 
     # -- records outside chunks
     def _emit(self) -> None:
-        self._out.write(self._rb.end())
+        with self._io:
+            self._out.write(self._rb.end())
 
     def start(self, profile: str = "", library: str = "rtctl") -> None:
         self._out.write(MCAP0_MAGIC)
@@ -85,21 +101,23 @@ class ChunkedWriter:
         return cid
 
     def add_metadata(self, name: str, data: dict) -> None:
-        offset = self._out.tell()
-        Metadata(name=name, metadata=data).write(self._rb)
-        self._metadata_indexes.append(MetadataIndex(offset=offset, length=self._rb.count, name=name))
+        rb = RecordBuilder()
+        Metadata(name=name, metadata=data).write(rb)
+        with self._io:
+            self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=rb.count, name=name))
+            self._out.write(rb.end())
         self._n_metadata += 1
-        self._emit()
 
     def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
-        offset = self._out.tell()
+        rb = RecordBuilder()
         Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type,
-                   data=data).write(self._rb)
-        self._attachment_indexes.append(AttachmentIndex(
-            offset=offset, length=self._rb.count, create_time=create_time, log_time=log_time,
-            data_size=len(data), name=name, media_type=media_type))
+                   data=data).write(rb)
+        with self._io:
+            self._attachment_indexes.append(AttachmentIndex(
+                offset=self._out.tell(), length=rb.count, create_time=create_time, log_time=log_time,
+                data_size=len(data), name=name, media_type=media_type))
+            self._out.write(rb.end())
         self._n_attachments += 1
-        self._emit()
 
     # -- messages
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
@@ -117,40 +135,74 @@ class ChunkedWriter:
         if self._chunk_bytes > self._chunk_size:
             self._close_chunk()
 
-    def _close_chunk(self) -> None:
-        if not self._parts:
+    def _close_chunk(self, flush: bool = False) -> None:
+        """Hand the open chunk over (to the worker, or write it now); ``flush``: then flush
+        the stream."""
+        if self._parts:
+            job = (self._parts, self._chunk_t0, self._chunk_t1)
+            self._n_messages += len(self._parts) // 2
+            self._t_first = self._chunk_t0 if self._t_first is None else min(self._t_first, self._chunk_t0)
+            self._t_last = max(self._t_last, self._chunk_t1)
+            self._parts, self._chunk_bytes, self._chunk_t0, self._chunk_t1 = [], 0, None, 0
+        elif not flush:
             return
-        data = b"".join(self._parts)
-        n = len(self._parts) // 2
-        self._parts = []
-        self._chunk_bytes = 0
-        t0, t1 = self._chunk_t0, self._chunk_t1
-        self._chunk_t0, self._chunk_t1 = None, 0
-        compressed = self._zstd.compress(data)
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
-                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
-        offset = self._out.tell()
-        chunk.write(self._rb)
-        length = self._rb.count
-        self._emit()
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=length,
-            message_index_offsets={}, message_index_length=0, compression="zstd",
-            compressed_size=len(compressed), uncompressed_size=len(data)))
-        self._n_messages += n
-        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-        self._t_last = max(self._t_last, t1)
+        else:
+            job = None
+        if self._jobs is not None:
+            self._jobs.put((job, flush))
+        else:
+            self._write_chunk(job, flush)
+
+    def _write_chunk(self, job, flush: bool) -> None:
+        if job is not None:
+            parts, t0, t1 = job
+            data = b"".join(parts)
+            compressed = self._zstd.compress(data)
+            rb = RecordBuilder()
+            Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
+                  uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)).write(rb)
+            record = rb.end()
+            with self._io:
+                offset = self._out.tell()
+                self._out.write(record)
+                self._chunk_indexes.append(ChunkIndex(
+                    message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=len(record),
+                    message_index_offsets={}, message_index_length=0, compression="zstd",
+                    compressed_size=len(compressed), uncompressed_size=len(data)))
+        if flush:
+            with self._io:
+                self._out.flush()
+
+    def _work(self) -> None:
+        jobs = self._jobs
+        while True:
+            item = jobs.get()
+            if item is None:
+                return
+            try:
+                self._write_chunk(*item)
+            except Exception as e:      # e.g. disk full: the chunk is lost, the run goes on
+                self.errors += 1
+                self.last_error = f"{type(e).__name__}: {e}"
 
     def flush(self) -> None:
-        """Close the open chunk, write it and flush the stream (to the OS, no fsync)."""
-        self._close_chunk()
-        self._out.flush()
+        """Close the open chunk, write it and flush the stream (to the OS, no fsync); with a
+        worker, that happens in the worker, after the chunks handed to it before."""
+        self._close_chunk(flush=True)
+
+    def drain(self) -> None:
+        """Wait until the worker has written everything handed to it (and stop it)."""
+        if self._jobs is not None:
+            self._jobs.put(None)
+            self._worker.join()
+            self._jobs = None
 
     # -- the end
     def finish(self) -> None:
         """The last chunk, DataEnd, the summary (schemas, channels, statistics, chunk,
         attachment and metadata indexes), summary offsets and the footer."""
         self._close_chunk()
+        self.drain()
         DataEnd(data_section_crc=0).write(self._rb)
         self._emit()
         summary_start = self._out.tell()

@@ -329,11 +329,13 @@ class ControllerNode:
         parts = (out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute, self._est_tuple,
                  self.age, self.ctrl.stabilizer_state(), self.ctrl.observer_state())
         sent = ((now, cid, False, data) for cid, data in self._sent)   # expanded by the writer
-        self.rec.put_group(t_ns, ((self.ch_tick, parts), (-1 - self.ch_tx, sent)))
-        if self.tick_count % 20 == 0 and self._est_tuple is not None and self.state == RUNNING:
-            X, Y, th = self._est_tuple[:3]
-            pose = (t_ns, X, Y, th)
-            self.rec.put_group(t_ns, ((self.ch_pose, pose), (self.ch_tf, pose)))
+        est = self._est_tuple
+        if self.tick_count % 20 or est is None or self.state != RUNNING:
+            self.rec.put_group(t_ns, ((self.ch_tick, parts), (-1 - self.ch_tx, sent)))
+        else:                           # the 3D panel's pose at 1/20 of the rate, in the same hand-off
+            pose = (t_ns, est[0], est[1], est[2])
+            self.rec.put_group(t_ns, ((self.ch_tick, parts), (-1 - self.ch_tx, sent), (self.ch_pose, pose),
+                                      (self.ch_tf, pose)))
 
     def stats(self) -> dict:
         return {"ticks": self.tick_count, "state": STATE_NAMES[self.state], "fault": FaultCode(self.fault).name,

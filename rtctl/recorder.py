@@ -27,12 +27,20 @@ Why it is built this way:
   whenever the tick made a syscall (each CAN frame is one) and kept it for its whole batch:
   most of the tick's p99 compute time and wake lateness at 1 kHz. If no window opens for
   ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
-  piles up. Lock-step (``rtctl.loop.run_lockstep``) opens a window after each tick too, for
-  the time the simulator's half of the tick takes, longer when records are queued, and the
-  next Sync closes it (``close_window``).
-* Chunks: zstandard releases the GIL while it compresses, but python-mcap's closing of a chunk
-  (joining the records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500
-  records of 0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
+  piles up.
+* Lock-step (``rtctl run --sync``, ``firmware-sim --mode lockstep``): ``inline=True``, no
+  writer thread. Each side waits for the other once per tick; in that time the loop itself
+  writes its queue in 20 us slices between looks at the bus (``write_for``,
+  ``rtctl.loop.recv_writing``), and a worker compresses and writes the closed chunks (mostly
+  without the GIL). A writer thread paced by windows cost more than the writing: its
+  wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
+  each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
+  real time, round trip p99 210-490 us, against 3.9-4.1x and 160-300 us inline).
+* Messages go to ``rtctl.mcapwriter.ChunkedWriter``: python-mcap's ``Writer.add_message``
+  took 3.1 us a message, ours 0.56 (the file layout is the same).
+* Chunks: zstandard releases the GIL while it compresses, but closing a chunk (joining the
+  records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500 records of
+  0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
   closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
   real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~170 us of GIL, ~250 kB/min at
   500 Hz), and closes a chunk (when full or on time) itself, only at a window's start or with
@@ -154,7 +162,7 @@ class Recorder:
                  attachments: Iterable[tuple[str, str, bytes]] = (), queue_size: int = 65536,
                  flush_interval_s: float = 0.25, threaded: bool = True, t0_ns: int | None = None,
                  stats_interval_s: float = 1.0, chunk_size: int = 4 << 20, guard_us: float = 200.0,
-                 idle_s: float = 0.05, flush_reserve_us: float = 300.0):
+                 idle_s: float = 0.05, flush_reserve_us: float = 300.0, inline: bool = False):
         self.path = str(path)
         self._file = open(self.path, "wb")
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
@@ -163,7 +171,7 @@ class Recorder:
         # a window with time left); mcap's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
         self._pending = 0                   # bytes in the open chunk
-        self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size))
+        self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), background=inline)
         self._w.start(profile=profile, library="rtctl.recorder")
         for name, data in (metadata or {}).items():
             self._w.add_metadata(name, {str(k): v if isinstance(v, str) else str(v) for k, v in data.items()})
@@ -198,7 +206,10 @@ class Recorder:
         self._idle = float(idle_s)          # no window for this long: write anyway
         self._flush_reserve = int(flush_reserve_us * 1000)
         atexit.register(self.close)   # a forgotten close still leaves a complete file
-        if threaded:
+        self._inline = inline
+        if inline:                    # the loop writes (write_for); chunks go to the mcap worker
+            self._threaded = True
+        elif threaded:
             self._stop = False
             # a small stack: with mlockall every byte of the default 8 MB would be resident
             old = threading.stack_size(1 << 20)
@@ -247,6 +258,29 @@ class Recorder:
         q.append((ch, log_time_ns, obj))
         return True
 
+    def write_for(self, budget_ns: int) -> bool:
+        """``inline=True``: the caller (a lock-step loop, in the time it waits for the other
+        side) encodes and writes queued records for about ``budget_ns`` (whole entries: a
+        tick's group is ~20 us) and closes the chunk when it is full or due, for the worker
+        to compress and write. Returns True if records are still queued. No thread shares the
+        GIL with the loop for this: the writer thread's wake-ups, GIL hand-offs and sleeps cost
+        the lock-step HIL more CPU than the writing itself (README, lock-step speed)."""
+        q = self._q
+        if q:
+            clock, popleft, write = time.perf_counter_ns, q.popleft, self._write
+            if len(q) > self.queue_peak:
+                self.queue_peak = len(q)
+            end = clock() + budget_ns
+            with self._lock:
+                while True:
+                    write(*popleft())
+                    if not q or clock() >= end:
+                        break
+        if self._flush_due():
+            with self._lock:
+                self._flush()
+        return bool(q)
+
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
         ``group`` is a tuple of ``(ch, obj)`` entries (one record, as ``put``) and
@@ -283,6 +317,11 @@ class Recorder:
     def backlog(self) -> int:
         """Entries queued, not yet written (a ``put`` or a whole ``put_group`` is one)."""
         return len(self._q)
+
+    @property
+    def inline(self) -> bool:
+        """Made with ``inline=True``: the loop writes (``write_for``), no writer thread."""
+        return self._inline
 
     @property
     def dropped(self) -> int:
@@ -332,7 +371,7 @@ class Recorder:
     def _write_stats(self) -> None:
         t = self._t_last
         rec = {"t": (t - (self._t0 or 0)) / 1e9, "dropped_records": self.dropped,
-               "write_errors": self.write_errors, "queue_peak": self.queue_peak, **self._extra_stats}
+               "write_errors": self.write_errors + self._w.errors, "queue_peak": self.queue_peak, **self._extra_stats}
         self._w.add_message(channel_id=self._channels[self._stats_ch][0], log_time=t,
                             data=dumps(rec), publish_time=t)
 
@@ -350,13 +389,6 @@ class Recorder:
         with self._gate:
             self._window_end = wake_ns - self._guard
             self._window.set()
-
-    def close_window(self) -> None:
-        """End the open window now (lock-step: the next tick has begun); the writer stops after
-        the record in hand."""
-        with self._gate:
-            if self._window_end is not None:
-                self._window_end = 0
 
     def _run(self) -> None:
         """Writer thread: drain in small batches so that the GIL is never held long, sleep
@@ -389,7 +421,7 @@ class Recorder:
                     with self._lock:    # first, while the window has the most time left
                         self._flush()
                 k = 0
-                while q and clock() < (self._window_end or 0):   # re-read: close_window, close end it early
+                while q and clock() < (self._window_end or 0):   # re-read: close() ends it early
                     with self._lock:
                         write(*popleft())
                     k += 1
@@ -414,7 +446,7 @@ class Recorder:
         if self._closed:
             return
         atexit.unregister(self.close)
-        if self._threaded:
+        if self._threaded and not self._inline:
             self._stop = True
             self._window_end = None     # drain at full speed: the loop has ended
             self._window.set()

@@ -133,37 +133,42 @@ def test_lockstep_runs_a_repeated_sync_once():
     assert ticks == [0, 1, 2]
 
 
-def test_lockstep_opens_a_writer_window_after_each_tick_longer_with_a_backlog():
-    import time
+def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
+    from rtctl.loop import run_lockstep
+    from rtctl.recorder import Recorder
 
-    from rtctl.loop import LOCKSTEP_WRITER_WINDOW_US, WRITER_NS_PER_RECORD, run_lockstep
+    events = []
 
-    class Writer:
-        guard_ns = 200_000
-        backlog = 0
-
-        def __init__(self):
-            self.windows = []
-            self.events = []
-
-        def close_window(self):                 # the simulator's frames end the window
-            self.events.append("close")
-
-        def open_window(self, wake_ns):
-            self.events.append("open")
-            self.windows.append((wake_ns - time.monotonic_ns(), self.backlog))
-            self.backlog = 1000                 # from the second tick on: a backlog
+    class Inline(Recorder):                   # the recorder, watched
+        def write_for(self, budget_ns):
+            events.append(("write", self.backlog))
+            return super().write_for(budget_ns)
+    rec = Inline(tmp_path / "ls.mcap", inline=True)
     b = Bench()
+    b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec, sync=True)
+    tick = b.node.tick
+
+    def watched_tick(now, sync_tick=None):
+        events.append(("tick", sync_tick))
+        tick(now, sync_tick=sync_tick)
+    b.node.tick = watched_tick
     b.estimate()
-    for k in range(3):
+    b.send([b.tx.frame("Sync", (0, b.T))])
+    stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=rec)
+    assert stats["sync_ticks"] == 1
+    for k in (1, 2):                          # the simulator's next ticks
+        b.estimate()
         b.send([b.tx.frame("Sync", (k, b.T))])
-    w = Writer()
-    stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=w)
-    assert stats["sync_ticks"] == 3 and len(w.windows) == 3
-    # every tick's window is closed again by the next tick's frames before that tick runs
-    assert "".join(e[0] for e in w.events).startswith("c") and "oo" not in "".join(e[0] for e in w.events)
-    base = LOCKSTEP_WRITER_WINDOW_US * 1000 + Writer.guard_ns
-    (first, _), *rest = w.windows
-    assert base - 1e6 < first <= base                  # opened right after the tick (1 ms slack)
-    for left, backlog in rest:
-        assert base + WRITER_NS_PER_RECORD * 1000 - 1e6 < left <= base + WRITER_NS_PER_RECORD * 1000
+        run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=rec)
+    rec.close()
+    ticks = [e for e in events if e[0] == "tick"]
+    assert [k for _, k in ticks] == [0, 1, 2]
+    # after each tick the loop wrote its queue while waiting for the next Sync
+    after = [events[events.index(t) + 1:] for t in ticks]
+    assert all(e and e[0][0] == "write" and e[0][1] > 0 for e in after)
+    import json
+
+    from tools.rtctl_log.reader import open_log
+    log = open_log(str(tmp_path / "ls.mcap"))
+    assert [json.loads(bytes(d))["tick"] for _, _, d in log.messages(["/rtctl/tick"])] == [0, 1, 2]
+    assert not log.truncated and rec.dropped == 0

@@ -330,21 +330,23 @@ def test_truncation_at_every_point_is_recovered_or_rejected_cleanly(tmp_path):
     assert prev > 250
 
 
-def test_close_window_stops_the_writer_until_the_next_window(tmp_path):
-    p = tmp_path / "win.mcap"
-    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, idle_s=5.0)   # no idle fallback here
+def test_inline_recorder_writes_only_when_the_loop_lets_it(tmp_path):
+    p = tmp_path / "inline.mcap"
+    before = {t.name for t in threading.enumerate()}
+    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, inline=True, chunk_size=4096)
+    assert "rtctl-recorder" not in {t.name for t in threading.enumerate()} - before   # no writer thread
     ch = rec.register("/can/rx", encode=R.encode_can)
-    rec.open_window(time.monotonic_ns() + 10 ** 9)
-    rec.close_window()
-    time.sleep(0.05)                                   # let the writer see the closed window
-    for i in range(50):
-        rec.put(ch, i, (0.0, 1, False, b"\x01"))
-    time.sleep(0.2)
-    assert rec.backlog == 50                           # nothing written outside a window
-    rec.open_window(time.monotonic_ns() + 10 ** 9)
-    deadline = time.monotonic() + 10
-    while rec.backlog and time.monotonic() < deadline:
-        time.sleep(0.005)
+    for i in range(2000):
+        rec.put(ch, i, (i / 1000, 1, False, b"\x01"))
+    time.sleep(0.1)
+    assert rec.backlog == 2000                         # nothing written until the loop says so
+    assert rec.write_for(0) is True and rec.backlog == 1999    # a zero budget: one entry
+    while rec.write_for(1_000_000):                    # 1 ms slices
+        pass
     assert rec.backlog == 0
     rec.close()
-    assert rec.write_errors == 0 and summarize(str(p))["can"]["rx"] == 50
+    assert rec.write_errors == 0 and summarize(str(p))["can"]["rx"] == 2000
+    with open(p, "rb") as f:                           # several chunks, written by the worker, in order
+        r = make_reader(f)
+        assert len(r.get_summary().chunk_indexes) > 3
+        assert [m.log_time for _, _, m in r.iter_messages(topics=["/can/rx"])] == list(range(2000))

@@ -64,7 +64,8 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     codec = Codec.from_dbc()
     bus = make_bus(bus_cfg)
     rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
-                   attachments=run_attachments(scenario), chunk_size=REALTIME_CHUNK) if log_path else None
+                   attachments=run_attachments(scenario), chunk_size=REALTIME_CHUNK,
+                   inline=sync) if log_path else None    # lock-step writes it while it waits
     udp = bus_cfg.interface == UDP_MULTICAST
     # udp_multicast: a non-blocking send (python-can polls the socket first for any timeout > 0,
     # a second syscall per frame; a local datagram socket does not fill up); elsewhere wait up
@@ -77,7 +78,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
         if sync:
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
                                       exit_on_stop=exit_on_stop,
-                                      poll_s=poll_budget_s(scenario.runtime.lockstep_spin_us))
+                                      poll_s=poll_budget_s(scenario.runtime.lockstep_spin_us), writer=rec)
         else:
             loop_stats = run_fixed_rate(node, bus, scenario.controller.period, duration, scenario.runtime.spin_us,
                                         should_stop=lambda: signals.stop, exit_on_stop=exit_on_stop,
