@@ -11,12 +11,12 @@ This writer keeps the same interface (``start``, ``register_schema``, ``register
 ``add_metadata``, ``add_attachment``, ``add_message``, ``flush``, ``finish``) and the same file
 layout as ``Writer(compression=ZSTD, index_types=ALL & ~MESSAGE)``; every record but the
 messages is serialized by the ``mcap.records`` classes themselves. Message records are packed
-into the open chunk with one ``struct.pack`` of the fixed header; chunks are compressed with
+into the open chunk (a bytearray) with one ``struct.pack`` of the fixed header; chunks are compressed with
 zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
 ``chunk_size``. Schemas and channels go to the data section when registered (the spec allows
 them there or in chunks), so a truncated file has them ahead of any chunk that uses them.
 
-``background=True``: a closed chunk is joined, compressed and written by a worker thread, in
+``background=True``: a closed chunk is compressed and written by a worker thread, in
 order, so that the thread adding messages (a lock-step loop writing its own flight record in
 the time it waits for the other side) never spends the ~0.3 ms a 128 kB chunk takes. Errors
 there (disk full) are counted in ``errors``; ``finish`` waits for the worker.
@@ -64,8 +64,8 @@ class ChunkedWriter:
         self._n_attachments = self._n_metadata = 0
         self._t_first: int | None = None    # over the whole file
         self._t_last = 0
-        self._parts: list[bytes] = []       # the open chunk's records
-        self._chunk_bytes = 0
+        self._buf = bytearray()             # the open chunk's records
+        self._chunk_n = 0
         self._chunk_t0: int | None = None
         self._chunk_t1 = 0
         self._jobs: queue.SimpleQueue | None = None
@@ -121,29 +121,28 @@ class ChunkedWriter:
 
     # -- messages
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        parts = self._parts
-        parts.append(_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
-                                   log_time, publish_time))
-        parts.append(data)
-        self._chunk_bytes += _MESSAGE.size + len(data)
+        buf = self._buf
+        buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
+        buf += data
+        self._chunk_n += 1
         self._counts[channel_id] += 1
         t0 = self._chunk_t0
         if t0 is None or log_time < t0:
             self._chunk_t0 = log_time
         if log_time > self._chunk_t1:
             self._chunk_t1 = log_time
-        if self._chunk_bytes > self._chunk_size:
+        if len(buf) > self._chunk_size:
             self._close_chunk()
 
     def _close_chunk(self, flush: bool = False) -> None:
         """Hand the open chunk over (to the worker, or write it now); ``flush``: then flush
         the stream."""
-        if self._parts:
-            job = (self._parts, self._chunk_t0, self._chunk_t1)
-            self._n_messages += len(self._parts) // 2
+        if self._chunk_n:
+            job = (self._buf, self._chunk_t0, self._chunk_t1)
+            self._n_messages += self._chunk_n
             self._t_first = self._chunk_t0 if self._t_first is None else min(self._t_first, self._chunk_t0)
             self._t_last = max(self._t_last, self._chunk_t1)
-            self._parts, self._chunk_bytes, self._chunk_t0, self._chunk_t1 = [], 0, None, 0
+            self._buf, self._chunk_n, self._chunk_t0, self._chunk_t1 = bytearray(), 0, None, 0
         elif not flush:
             return
         else:
@@ -155,8 +154,7 @@ class ChunkedWriter:
 
     def _write_chunk(self, job, flush: bool) -> None:
         if job is not None:
-            parts, t0, t1 = job
-            data = b"".join(parts)
+            data, t0, t1 = job            # a bytearray: compressed and checksummed without the GIL
             compressed = self._zstd.compress(data)
             rb = RecordBuilder()
             Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
