@@ -254,10 +254,9 @@ class FirmwareNode:
             self.tx_errors += 1
             return False
         self.frames_tx += len(frames)
-        if self.rec is not None:
-            n = _ns(self.now)
-            for fid, data in frames:
-                self.rec.put(self.ch_tx, n, (self.now, fid, False, data))
+        if self.rec is not None:        # one hand-off for the burst; the writer expands it
+            now = self.now
+            self.rec.put_group(_ns(now), ((-1 - self.ch_tx, [(now, fid, False, data) for fid, data in frames]),))
         return True
 
     def _publish(self, meas_bus_time: float, values) -> None:
