@@ -7,13 +7,16 @@ call made by the loop's thread inside a tick (the receiver thread's calls betwee
 in a tick and not counted). Per tick: compute (what the flight record's ``compute_s`` holds),
 the transport's share of it, and the rest: our code (the state machine, the law, the codec);
 and the flight-record hand-off the loop makes right after the tick (``ControllerNode.record``:
-the tick record and the sent frames, one ``put_group``). Prints p50/p90/p99 of each.
+the tick record and the sent frames, one ``put_group``), with its peer timed the same way at
+the same point of the same ticks: one ``deque.append`` of a tuple built beforehand, the least
+any hand-off can cost here. Prints p50/p90/p99 of each.
 
     sudo .venv/bin/python tools/bench_tick.py [--seconds 20] [--json]
 """
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import subprocess
@@ -124,18 +127,22 @@ def main(argv=None):
 
     timer = TransportTimer(threading.get_ident())
     timer.install(udp.UdpMulticastBus)
-    compute, transport, handoff = [], [], []
+    compute, transport, handoff, append = [], [], [], []
     orig_record = node_mod.ControllerNode.record
     clock = time.perf_counter_ns
+    peer_q, peer_rec = collections.deque(maxlen=64), (0, 0.0, "RUNNING", None, 0.0)
 
     def record(node, now, lateness, compute_s):
         if lateness is not None:        # a fixed-rate tick: the loop hands its compute time
             compute.append(compute_s * 1e9)
             transport.append(timer.acc)
-        t0 = clock()
+        t0 = clock()                    # the peer: the least any hand-off can be, at the same point
+        peer_q.append(peer_rec)
+        t1 = clock()
         orig_record(node, now, lateness, compute_s)
         if lateness is not None:
-            handoff.append(clock() - t0)
+            handoff.append(clock() - t1)
+            append.append(t1 - t0)
         timer.acc = 0                   # the next tick starts counting from here
     node_mod.ControllerNode.record = record
 
@@ -158,12 +165,12 @@ def main(argv=None):
         sim.terminate()
         sim.wait(30)
     skip = 1000                         # the first second: start-up
-    compute, transport, handoff = compute[skip:], transport[skip:], handoff[skip:]
+    compute, transport, handoff, append = compute[skip:], transport[skip:], handoff[skip:], append[skip:]
     ours = [c - t for c, t in zip(compute, transport)]
     row = lambda xs: {q: pct(xs, q) / 1e3 for q in (50, 90, 99)}
     res = {"ticks": len(compute), "state": stats["state"], "overruns": stats["overruns"],
            "realtime": stats["realtime"], "compute_us": row(compute), "transport_us": row(transport),
-           "ours_us": row(ours), "log_handoff_us": row(handoff), "rx_frames_in_slack": stats.get("rx_frames_in_slack"),
+           "ours_us": row(ours), "log_handoff_us": row(handoff), "peer_append_us": row(append), "rx_frames_in_slack": stats.get("rx_frames_in_slack"),
            "floor_5_sends_us": floor}
     if args.json:
         print(json.dumps(res))
@@ -174,13 +181,16 @@ def main(argv=None):
     print("|---|---|---|---|")
     for name, key in (("compute (as logged)", "compute_us"), ("python-can send/recv in the tick", "transport_us"),
                       ("our code (compute - transport)", "ours_us"),
-                      ("flight-record hand-off after the tick (ControllerNode.record)", "log_handoff_us")):
+                      ("flight-record hand-off after the tick (ControllerNode.record)", "log_handoff_us"),
+                      ("peer, same ticks: one deque.append of a built tuple, just before it", "peer_append_us")):
         r = res[key]
         print(f"| {name} | {r[50]:.0f} | {r[90]:.0f} | {r[99]:.0f} |")
     f = res["floor_5_sends_us"]
     print(f"| peer, same session: a paced loop doing only the 5 sends | {f[50]:.0f} | {f[90]:.0f} | {f[99]:.0f} |")
     c = res["compute_us"]
     print(f"compute / peer: p50 {c[50] / f[50]:.2f}x, p99 {c[99] / f[99]:.2f}x")
+    h, a = res["log_handoff_us"], res["peer_append_us"]
+    print(f"hand-off - peer append: p50 {h[50] - a[50]:.1f} us, p99 {h[99] - a[99]:.1f} us")
     print(f"real-time settings: {stats['realtime']}")
 
 
