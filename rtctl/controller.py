@@ -72,6 +72,9 @@ class TrackingController:
         self.eta1_min = cfg.eta1_min
         self.linear = cfg.stabilizer == "linear"
         self.stab = LinearStabilizer(cfg.linear) if self.linear else RobustStabilizer(cfg.robust, self.T)
+        # stabilizer_state(): its state after the last step; the stabilizer's own bound method,
+        # so that the flight record's hand-off makes one call, not a chain of them
+        self.stabilizer_state = self.stab.state
         self.out = ControlOutput()
         self.disturbance = [0.0, 0.0]   # eps_hat of (21), set by the enhanced variant's observer
         self.xi0 = xi0
@@ -81,8 +84,6 @@ class TrackingController:
         self.xi = self.xi0 if xi0 is None else xi0
         self.stab.reset()
 
-    def stabilizer_state(self) -> tuple:
-        return self.stab.state()
 
     def step(self, t: float, X: float, Y: float, th: float, vx: float, vy: float, w: float) -> ControlOutput:
         d0, m = self.d0, self.m

@@ -192,6 +192,7 @@ class EnhancedController:
 
     def __init__(self, robot: Robot, cfg: ControllerConfig, trajectory, xi0: float = 0.0):
         self.law = TrackingController(robot, cfg, trajectory, xi0)
+        self.stabilizer_state = self.law.stabilizer_state     # the stabilizer's bound method
         self.pred = Predictor(cfg, cfg.period)
         self.robot, self.cfg = robot, cfg
         self.m, self.I, self.r, self.tw, self.d0 = robot.m, robot.I, robot.r, robot.t, cfg.d0
@@ -199,9 +200,6 @@ class EnhancedController:
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)
         self.pred.reset()
-
-    def stabilizer_state(self) -> tuple:
-        return self.law.stabilizer_state()
 
     def observe(self, t_m: float, values) -> None:
         self.pred.measure(t_m, values)

@@ -104,4 +104,5 @@ class RobustStabilizer:
             x[1], x[2], x[3] = sv[0], sv[1], sv[2]
 
     def state(self) -> tuple:
-        return tuple(self.x[0][1:]) + tuple(self.x[1][1:])
+        a, b = self.x       # (I1, I2, I3, L1, L2) of both channels, one tuple built
+        return (a[1], a[2], a[3], a[4], a[5], b[1], b[2], b[3], b[4], b[5])

@@ -19,14 +19,12 @@ from .enhanced import EnhancedController
 class PaperController:
     def __init__(self, robot, cfg, trajectory, xi0: float = 0.0):
         self.law = TrackingController(robot, cfg, trajectory, xi0)
+        self.stabilizer_state = self.law.stabilizer_state     # the stabilizer's bound method
         self.x = None
 
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)
         self.x = None
-
-    def stabilizer_state(self) -> tuple:
-        return self.law.stabilizer_state()
 
     def observe(self, t_m: float, values) -> None:
         self.x = tuple(values)
