@@ -3,8 +3,9 @@
 Runs `rtctl run --sync` (SCHED_FIFO 80 when allowed) against `firmware-sim --mode lockstep` over
 udp_multicast at 1 kHz, 10 s simulated, with and without both flight records and with and
 without lock-step polling, and reads both processes' CPU time (utime + stime from
-/proc/<pid>/stat) over the run. CPU per tick C (us) bounds the real-time factor on N cores at
-N * 1000 / C however the work is spread.
+/proc/<pid>/stat) over the run. Without polling, CPU per tick C (us) bounds the real-time
+factor on N cores at N * 1000 / C however the work is spread; with polling C includes the
+time spent polling (it fills the wait), so it is no bound.
 
     .venv/bin/python tools/bench_lockstep_cpu.py
 """
@@ -61,9 +62,8 @@ def main() -> int:
     print("|---|---|---|---|---|")
     for i, (logs, poll) in enumerate(((False, 0), (False, 300), (True, 0), (True, 300))):
         r = run(logs, poll, port + i)
-        print(f"| {'both' if logs else 'none'} | {poll} | {r['realtime_factor']:.2f}x | {r['cpu_us_per_tick']:.0f} | "
-              f"{r['bound_2_cores']:.2f}x |")
-    print("(with polling, the CPU includes the time spent polling)")
+        bound = f"{r['bound_2_cores']:.2f}x" if poll == 0 else "(includes polling: no bound)"
+        print(f"| {'both' if logs else 'none'} | {poll} | {r['realtime_factor']:.2f}x | {r['cpu_us_per_tick']:.0f} | {bound} |")
     return 0
 
 
