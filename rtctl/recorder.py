@@ -35,16 +35,17 @@ Why it is built this way:
   without the GIL). A writer thread paced by windows cost more than the writing: its
   wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
   each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
-  real time, round trip p99 210-490 us, against 3.9-4.1x and 160-300 us inline).
+  real time, round trip p99 210-550 us, against 3.7-4.2x and 145-169 us inline).
 * Messages go to ``rtctl.mcapwriter.ChunkedWriter``: python-mcap's ``Writer.add_message``
   took 3.1 us a message, ours 0.56 (the file layout is the same).
-* Chunks: zstandard releases the GIL while it compresses, but closing a chunk (joining the
-  records, CRC, write) holds it, about 0.13 us per record: 330 us for the 2,500 records of
-  0.25 s at 1 kHz. And every chunk costs ~0.55 kB of memory until the file is
-  closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
-  real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~170 us of GIL, ~250 kB/min at
-  500 Hz), and closes a chunk (when full or on time) itself, only at a window's start or with
-  ``flush_reserve_us`` of the window left; mcap's own size limit, twice that, is a backstop.
+* Chunks: the open chunk is one bytearray, and zstandard and crc32 release the GIL while they
+  work, so closing a chunk holds it only to build the chunk record around the compressed bytes
+  (6 us measured for a 96 kB chunk of CAN records; python-mcap's join, CRC and copies held it
+  ~0.13 us a record, 330 us for the 2,500 records of 0.25 s at 1 kHz). And every chunk costs
+  ~0.55 kB of memory until the file is closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
+  real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~250 kB/min at 500 Hz), and closes
+  a chunk (when full or on time) itself, only at a window's start or with ``flush_reserve_us``
+  of the window left; the ChunkedWriter's own size limit, twice that, is a backstop.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -168,7 +169,7 @@ class Recorder:
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
         # GIL that the tick needs; chunk indexes (time ranges) remain, readers scan chunks.
         # The writer closes chunks itself at ``chunk_size`` (at a moment of its choosing: inside
-        # a window with time left); mcap's own size limit, twice that, is only a backstop.
+        # a window with time left); the ChunkedWriter's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
         self._pending = 0                   # bytes in the open chunk
         self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), background=inline)
