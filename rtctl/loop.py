@@ -387,8 +387,11 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     # the Sync's, to the last command frame sent
     round_trip = array.array("d", bytes(8 * 200_000))
     sync_to_send = array.array("d", bytes(8 * 200_000))
-    clock = time.perf_counter_ns
-    t_est = None
+    # and from that frame's arrival: the kernel's receive timestamp (SO_TIMESTAMPNS, wall clock)
+    # to the wall clock after the last send; it includes the time the frame waited in the socket
+    from_arrival = array.array("d", bytes(8 * 200_000))
+    clock, wall = time.perf_counter_ns, time.time
+    t_est = t_est_arrival = None
     n_rt = 0
     while True:
         msg = recv_writing(recv, wait, poll_s, writer)
@@ -401,7 +404,7 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         est = node.est
         k = node.receive(msg, now_guess)
         if node.est is not est:
-            t_est = t_rx
+            t_est, t_est_arrival = t_rx, msg.timestamp
         if k is None:
             continue
         if k <= last_k:
@@ -417,12 +420,14 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         t0 = clock()
         node.tick(now, sync_tick=k)
         t1 = clock()
+        w1 = wall()
         node.record(now, None, (t1 - t0) / NS)
         collector.idle(ticks)           # the simulator steps now
         if ticks < len(sync_to_send):
             sync_to_send[ticks] = (t1 - t_rx) / 1000.0
             if t_est is not None:       # a tick whose estimate came in since the last tick
                 round_trip[n_rt] = (t1 - t_est) / 1000.0
+                from_arrival[n_rt] = (w1 - t_est_arrival) * 1e6 if t_est_arrival else float("nan")
                 n_rt += 1
         t_est = None
         ticks += 1
@@ -433,4 +438,5 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         return {"p50": xs[len(xs) // 2], "p99": xs[min(len(xs) - 1, int(0.99 * len(xs)))], "max": xs[-1]} if xs \
             else {"p50": None, "p99": None, "max": None}
     return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6,
-            "round_trip_us": dict(dist(round_trip, n_rt), ticks=n_rt), "sync_to_send_us": dist(sync_to_send, ticks)}
+            "round_trip_us": dict(dist(round_trip, n_rt), ticks=n_rt), "sync_to_send_us": dist(sync_to_send, ticks),
+            "arrival_to_send_us": dist([x for x in from_arrival[:n_rt] if x == x], n_rt)}   # no NaN: no timestamp

@@ -172,3 +172,17 @@ def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
     log = open_log(str(tmp_path / "ls.mcap"))
     assert [json.loads(bytes(d))["tick"] for _, _, d in log.messages(["/rtctl/tick"])] == [0, 1, 2]
     assert not log.truncated and rec.dropped == 0
+
+
+def test_lockstep_round_trip_from_arrival_counts_the_wait_in_the_socket():
+    import time
+
+    from rtctl.loop import run_lockstep
+    b = Bench()
+    b.estimate()                          # arrives now, is taken only when the loop runs
+    time.sleep(0.03)
+    b.send([b.tx.frame("Sync", (0, b.T))])
+    stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0)
+    assert stats["sync_ticks"] == 1 and stats["round_trip_us"]["ticks"] == 1
+    assert stats["arrival_to_send_us"]["p50"] >= 30_000           # the 30 ms in the queue
+    assert stats["round_trip_us"]["p50"] < 30_000                 # from taking it: without them

@@ -4,9 +4,11 @@
 2. lock-step HIL throughput over udp_multicast at 1 kHz, `rtctl run --sync` against
    `firmware-sim --mode lockstep` as two processes, as a real-time factor (no logs: the
    throughput of the loop itself), and the same with both flight records on;
-3. inside `rtctl run`: from taking the estimate frame that completed the set in use off the bus
-   to the last command frame sent (the Sync's receive, validation, the law, the codec, five
-   sends), p50 and p99, from the controller's own statistics of that run; and from the Sync.
+3. inside `rtctl run`: from the arrival of the estimate frame that completed the set in use
+   (the kernel's receive timestamp: it includes any time the frame waited in the socket) and
+   from taking it off the bus, to the last command frame sent (the Sync's receive, validation,
+   the law, the codec, five sends), p50 and p99, from the controller's own statistics of that
+   run; and from taking the Sync.
 
 Run: .venv/bin/python tools/bench_hil.py [--seconds 10]
 """
@@ -65,12 +67,14 @@ def main(argv=None):
     for name, s in (("no logs", plain), ("both flight records on", logged)):
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
               f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")
-    print("\n== inside rtctl run: the estimate set's last frame taken off the bus -> last command frame sent"
-          " (in brackets: from the Sync)")
+    print("\n== inside rtctl run: the estimate set's last frame -> last command frame sent: from its arrival"
+          " (the kernel's receive timestamp), from taking it off the bus, and (in brackets) from taking the Sync")
     for name, s in (("no logs", plain), ("both flight records on", logged)):
-        r, y = s["controller"]["round_trip_us"], s["controller"]["sync_to_send_us"]
-        print(f"{name:>24}: p50 {r['p50']:.0f} us   p99 {r['p99']:.0f} us   max {r['max']:.0f} us   "
-              f"(p50 {y['p50']:.0f}, p99 {y['p99']:.0f})")
+        c = s["controller"]
+        a, r, y = c.get("arrival_to_send_us") or {}, c["round_trip_us"], c["sync_to_send_us"]
+        arr = f"p50 {a['p50']:.0f} / p99 {a['p99']:.0f} us" if a.get("p50") is not None else "n/a"
+        print(f"{name:>24}: from arrival {arr};   taken: p50 {r['p50']:.0f} / p99 {r['p99']:.0f} us, "
+              f"max {r['max']:.0f} us   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f})")
 
 
 if __name__ == "__main__":
