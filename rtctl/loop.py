@@ -98,17 +98,22 @@ def recv_polling(recv, timeout: float, poll_s: float):
 
 
 WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices this long
+WRITE_BACKLOG_MAX = 1024    # entries; above this every frame taken also writes one
 
 
 def recv_writing(recv, timeout: float, poll_s: float, writer=None):
     """:func:`recv_polling`, but first, while nothing is on the bus, let ``writer`` (a Recorder
     with ``inline=True``, or None) write its queue in slices of ``WRITE_SLICE_NS``, checking the
     bus between slices: lock-step's own flight record is written in the time this side waits
-    for the other, by this thread, so no writer thread competes for the GIL and a core."""
+    for the other, by this thread, so no writer thread competes for the GIL and a core. A bus
+    that is never empty (a flood) would starve the writer: with more than ``WRITE_BACKLOG_MAX``
+    entries queued, each frame taken also writes one entry (the flood's own records keep pace)."""
     if writer is not None:
         while True:
             msg = recv(0.0)
             if msg is not None:
+                if writer.backlog > WRITE_BACKLOG_MAX:
+                    writer.write_for(0)
                 return msg
             if not writer.write_for(WRITE_SLICE_NS):
                 break

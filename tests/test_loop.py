@@ -204,3 +204,32 @@ def test_a_failing_bus_stops_the_controller_with_a_bus_error(tmp_path):
     import json
     texts = [json.loads(bytes(d))["message"] for _, _, d in open_log(str(tmp_path / "run.mcap")).messages(["/events"])]
     assert any("BUS_ERROR" in t and "receive failed: bus off" in t for t in texts)
+
+
+def test_recv_writing_writes_while_the_bus_is_empty_and_keeps_pace_with_a_flood(tmp_path):
+    from rtctl.loop import WRITE_BACKLOG_MAX, recv_writing
+    from rtctl.recorder import Recorder, encode_can
+
+    rec = Recorder(tmp_path / "w.mcap", inline=True)
+    ch = rec.register("/can/rx", encode=encode_can)
+    frame = can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False)
+    for i in range(WRITE_BACKLOG_MAX + 100):
+        rec.put(ch, i, (i / 1000, 0x7FF, False, b"\x01"))
+    # a flood: a frame is always waiting; above the limit each frame taken writes one entry
+    for _ in range(50):
+        assert recv_writing(lambda timeout: frame, 1.0, 0.0, rec) is frame
+    assert rec.backlog == WRITE_BACKLOG_MAX + 50
+    while rec.backlog > WRITE_BACKLOG_MAX:      # at the limit a flood takes no writing time
+        recv_writing(lambda timeout: frame, 1.0, 0.0, rec)
+    recv_writing(lambda timeout: frame, 1.0, 0.0, rec)
+    assert rec.backlog == WRITE_BACKLOG_MAX
+    # an empty bus: the whole queue is written before the loop sleeps in recv
+    calls = []
+
+    def empty(timeout):
+        calls.append(timeout)
+        return None
+    assert recv_writing(empty, 0.5, 0.0, rec) is None
+    assert rec.backlog == 0 and calls[-1] == 0.5      # the last call is the sleeping recv
+    rec.close()
+    assert rec.dropped == 0 and rec.write_errors == 0
