@@ -98,7 +98,10 @@ def recv_polling(recv, timeout: float, poll_s: float):
 
 
 WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices this long
-WRITE_BACKLOG_MAX = 1024    # entries; above this every frame taken also writes one
+# entries; above this every frame taken also writes one. Half the recorder's default queue: a
+# simulator's writer can fall behind in its short waits (~7,000 entries over a 10 s run at
+# 4x), and writing in the tick's critical path costs more than a backlog drained at the end
+WRITE_BACKLOG_MAX = 32768
 
 
 def recv_writing(recv, timeout: float, poll_s: float, writer=None):
