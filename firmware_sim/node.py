@@ -48,7 +48,7 @@ from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveF
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import LockstepGC, recv_writing, sleep_until
+from rtctl.loop import LoopGC, recv_writing, sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -524,7 +524,7 @@ def run_lockstep(node: FirmwareNode, *, stop: Callable[[], bool] = lambda: False
     "complete", "signal", "start_timeout" (no controller ever answered Sync 0),
     "lockstep_timeout" (``max_timeouts`` ticks in a row unanswered) or "controller_stopped"
     (unanswered after the controller reported STOPPED: it went quiet on purpose)."""
-    with LockstepGC() as collector:
+    with LoopGC() as collector:
         return _lockstep(node, stop, max_timeouts, start_timeout, clock, poll_s, collector)
 
 

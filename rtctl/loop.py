@@ -123,16 +123,18 @@ def recv_writing(recv, timeout: float, poll_s: float, writer=None):
     return recv_polling(recv, timeout, poll_s)
 
 
-class LockstepGC:
-    """No collection can start inside a lock-step tick: everything alive at the start is frozen
-    (never scanned again) and automatic collection is off; ``idle(k)`` collects the young
-    generation every ``every`` ticks, called while this side waits for the other. (With the
-    collector on, a tick now and then took a full collection of the flight-record queue: 30 ms.)"""
+class LoopGC:
+    """No collection can start inside a tick, in either loop: everything alive at the start is
+    frozen (never scanned again) and automatic collection is off for the loop's run; the loop
+    collects the young generation in its slack (fixed rate) or, with ``idle(k)``, every
+    ``every`` ticks while this side waits for the other (lock-step). (Lock-step with the
+    collector on: now and then a tick took a full collection of the flight-record queue, up to
+    30 ms; a one-off observation, the max of the round trip, not a shipped benchmark.)"""
 
     def __init__(self, every: int = 64):
         self.every = every
 
-    def __enter__(self) -> "LockstepGC":
+    def start(self) -> "LoopGC":
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -142,9 +144,15 @@ class LockstepGC:
         if k % self.every == 0:
             gc.collect(0)
 
-    def __exit__(self, *exc) -> None:
+    def stop(self) -> None:
         gc.enable()
         gc.unfreeze()
+
+    def __enter__(self) -> "LoopGC":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 def warn(msg: str) -> None:
@@ -300,9 +308,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     receive = node.receive
     spin = spin_us * 1000
     rx = SlackReceiver(bus, receive, on_error=getattr(node, "receive_failed", None)) if rx_in_slack else None
-    gc.collect()
-    gc.freeze()       # everything alive now is never scanned again
-    gc.disable()      # and no collection can start inside a tick
+    collector = LoopGC().start()        # no collection can start inside a tick
     start = clock()
     next_deadline = start + period
     end = start + int(duration_s * NS) if duration_s else None
@@ -356,8 +362,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
             if end is not None and done >= end:
                 break
     finally:
-        gc.enable()
-        gc.unfreeze()
+        collector.stop()
         if rx is not None:
             rx.close()
     stats = {"overruns": overruns, "lateness_max_s": lateness_max / NS}
@@ -377,8 +382,8 @@ def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop
     tick can still be busy when the repeat arrives) is counted, not run: a second step of the
     same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
     ``writer`` (a Recorder with ``inline=True``) is written by this loop while it waits for the
-    simulator (:func:`recv_writing`); no collection runs inside a tick (:class:`LockstepGC`)."""
-    with LockstepGC() as collector:
+    simulator (:func:`recv_writing`); no collection runs inside a tick (:class:`LoopGC`)."""
+    with LoopGC() as collector:
         return _lockstep(node, bus.recv, period_s, timeout_s, should_stop, exit_on_stop, start_timeout_s, poll_s,
                          writer, collector)
 
