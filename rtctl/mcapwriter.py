@@ -60,7 +60,6 @@ class ChunkedWriter:
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)
-        self._n_messages = 0
         self._n_attachments = self._n_metadata = 0
         self._t_first: int | None = None    # over the whole file
         self._t_last = 0
@@ -120,6 +119,11 @@ class ChunkedWriter:
         self._n_attachments += 1
 
     # -- messages
+    @property
+    def chunk_bytes(self) -> int:
+        """Bytes in the open chunk (records and their headers, uncompressed)."""
+        return len(self._buf)
+
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         buf = self._buf
         buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
@@ -139,7 +143,6 @@ class ChunkedWriter:
         the stream."""
         if self._chunk_n:
             job = (self._buf, self._chunk_t0, self._chunk_t1)
-            self._n_messages += self._chunk_n
             self._t_first = self._chunk_t0 if self._t_first is None else min(self._t_first, self._chunk_t0)
             self._t_last = max(self._t_last, self._chunk_t1)
             self._buf, self._chunk_n, self._chunk_t0, self._chunk_t1 = bytearray(), 0, None, 0
@@ -217,7 +220,7 @@ class ChunkedWriter:
         group(Opcode.SCHEMA, self._schemas.values())
         group(Opcode.CHANNEL, self._channels.values())
         group(Opcode.STATISTICS, [Statistics(
-            message_count=self._n_messages, schema_count=len(self._schemas), channel_count=len(self._channels),
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas), channel_count=len(self._channels),
             attachment_count=self._n_attachments, metadata_count=self._n_metadata,
             chunk_count=len(self._chunk_indexes), message_start_time=self._t_first or 0,
             message_end_time=self._t_last, channel_message_counts=dict(self._counts))])

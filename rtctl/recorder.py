@@ -171,7 +171,6 @@ class Recorder:
         # The writer closes chunks itself at ``chunk_size`` (at a moment of its choosing: inside
         # a window with time left); the ChunkedWriter's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
-        self._pending = 0                   # bytes in the open chunk
         self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), background=inline)
         self._w.start(profile=profile, library="rtctl.recorder")
         for name, data in (metadata or {}).items():
@@ -199,7 +198,8 @@ class Recorder:
         self._next_flush = time.monotonic() + self._flush_every
         self._closed = False
         self._stats_ch = self.register("/rtctl/stats")
-        self._threaded = threaded
+        self._queued = threaded or inline   # put queues; False: encode and write at once
+        self._thread: threading.Thread | None = None    # the writer thread, if any
         self._window = threading.Event()    # set: a window to write in is open
         self._window_end = None             # None: not paced by a loop; else CLOCK_MONOTONIC ns
         self._gate = threading.Lock()       # a window is not closed by the writer after a new one opened
@@ -207,10 +207,8 @@ class Recorder:
         self._idle = float(idle_s)          # no window for this long: write anyway
         self._flush_reserve = int(flush_reserve_us * 1000)
         atexit.register(self.close)   # a forgotten close still leaves a complete file
-        self._inline = inline
-        if inline:                    # the loop writes (write_for); chunks go to the mcap worker
-            self._threaded = True
-        elif threaded:
+        self._inline = inline         # the loop writes (write_for); chunks go to the mcap worker
+        if threaded and not inline:
             self._stop = False
             # a small stack: with mlockall every byte of the default 8 MB would be resident
             old = threading.stack_size(1 << 20)
@@ -219,7 +217,7 @@ class Recorder:
                 self._thread.start()
             finally:
                 threading.stack_size(old)
-        else:
+        elif not inline:
             self.put = self._put_sync  # type: ignore[method-assign]
 
     # -- start-up
@@ -287,7 +285,7 @@ class Recorder:
         ``group`` is a tuple of ``(ch, obj)`` entries (one record, as ``put``) and
         ``(-1 - ch, objs)`` entries (each of the iterable ``objs`` a record of channel ``ch``),
         written in order. A full queue drops (and counts) them all."""
-        if not self._threaded:
+        if not self._queued:
             return self._put_sync(GROUP, log_time_ns, group)
         q = self._q
         if len(q) >= self._qmax:
@@ -355,7 +353,6 @@ class Recorder:
                     self.last_error = f"{type(e).__name__}: {e}"
                     failed = True
                     continue
-                self._pending += len(data)
                 n_ok += 1
         if n_ok:
             if t > self._t_last:
@@ -378,11 +375,10 @@ class Recorder:
 
     def _flush(self) -> None:
         self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
-        self._pending = 0
         self._next_flush = time.monotonic() + self._flush_every
 
     def _flush_due(self) -> bool:
-        return self._pending >= self._chunk_target or time.monotonic() >= self._next_flush
+        return self._w.chunk_bytes >= self._chunk_target or time.monotonic() >= self._next_flush
 
     def open_window(self, wake_ns: int) -> None:
         """The tick is done: the writer may work until ``guard_us`` before ``wake_ns``
@@ -447,7 +443,7 @@ class Recorder:
         if self._closed:
             return
         atexit.unregister(self.close)
-        if self._threaded and not self._inline:
+        if self._thread is not None:
             self._stop = True
             self._window_end = None     # drain at full speed: the loop has ended
             self._window.set()
