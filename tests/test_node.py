@@ -150,7 +150,9 @@ def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
 
     def watched_tick(now, sync_tick=None):
         events.append(("tick", sync_tick))
+        rec.put(rec._stats_ch, 0, {"t": 0.0})  # a record in hand: a write inside the tick would show
         tick(now, sync_tick=sync_tick)
+        events.append(("tick done", sync_tick))
     b.node.tick = watched_tick
     b.estimate()
     b.send([b.tx.frame("Sync", (0, b.T))])
@@ -163,8 +165,12 @@ def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
     rec.close()
     ticks = [e for e in events if e[0] == "tick"]
     assert [k for _, k in ticks] == [0, 1, 2]
+    # nothing written between a tick's start and its end, though records were queued
+    for t in ticks:
+        i = events.index(t)
+        assert events[i + 1] == ("tick done", t[1])
     # after each tick the loop wrote its queue while waiting for the next Sync
-    after = [events[events.index(t) + 1:] for t in ticks]
+    after = [events[events.index(("tick done", t[1])) + 1:] for t in ticks]
     assert all(e and e[0][0] == "write" and e[0][1] > 0 for e in after)
     import json
 
