@@ -35,12 +35,13 @@ Why it is built this way:
   without the GIL). A writer thread paced by windows cost more than the writing: its
   wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
   each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
-  real time, round trip p99 210-550 us, against 3.7-4.2x and 145-169 us inline).
+  real time, round trip p99 210-550 us with patched variants, one-off; 3.7-4.2x and 145-169 us
+  inline, ``tools/bench_hil.py``).
 * Messages go to ``rtctl.mcapwriter.ChunkedWriter``: python-mcap's ``Writer.add_message``
-  took 3.1 us a message, ours 0.56 (the file layout is the same).
+  takes 2.9 us a message, ours 0.5 (``tools/bench_recorder.py`` [5]; the file layout is the same).
 * Chunks: the open chunk is one bytearray, and zstandard and crc32 release the GIL while they
   work, so closing a chunk holds it only to build the chunk record around the compressed bytes
-  (6 us measured for a 96 kB chunk of CAN records; python-mcap's join, CRC and copies held it
+  (6 us for a 96 kB chunk of CAN records, a one-off measurement; python-mcap's join, CRC and copies held it
   ~0.13 us a record, 330 us for the 2,500 records of 0.25 s at 1 kHz). And every chunk costs
   ~0.55 kB of memory until the file is closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
   real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~250 kB/min at 500 Hz), and closes

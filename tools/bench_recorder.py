@@ -6,7 +6,8 @@ receiver thread between ticks: here too, outside the timed part), the loop paced
 (``clock_nanosleep`` to absolute deadlines, the collector frozen and off), the writer thread
 working in the windows the loop opens after each tick, 128 kB chunks; and the wake lateness of
 that loop with and without the recorder (the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
-(3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log.
+(3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log;
+(5) the cost of adding one message to a chunk, our writer against python-mcap's in the same run.
 
     python tools/bench_recorder.py [--minutes 10] [--keep DIR]
 """
@@ -145,6 +146,34 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
     return ticks * RECORDS_PER_TICK / dt, os.path.getsize(path)
 
 
+def message_cost(n: int = 50_000, reps: int = 5) -> tuple[float, float]:
+    """us per message added to an open chunk: ours (rtctl.mcapwriter.ChunkedWriter) and its
+    peer, python-mcap's Writer (zstd chunks, no message index, as the recorder used it), the
+    same CAN-frame JSON messages into memory; medians of ``reps`` runs, interleaved."""
+    import io
+
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from rtctl.mcapwriter import ChunkedWriter
+    from rtctl.recorder import dumps
+    data = dumps(encode_can((1.234567, 0x101, False, bytes(range(8)))))
+    ours, peer = [], []
+    for _ in range(reps):
+        for out, make in ((ours, lambda f: ChunkedWriter(f, chunk_size=1 << 20)),
+                          (peer, lambda f: Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD,
+                                                  index_types=IndexType.ALL & ~IndexType.MESSAGE))):
+            w = make(io.BytesIO())
+            w.start("rtctl", "bench")
+            cid = w.register_channel("/can/rx", "json", w.register_schema("rtctl.CanFrame", "jsonschema", b"{}"))
+            add = w.add_message
+            a = time.perf_counter()
+            for i in range(n):
+                add(cid, i, data, i)
+            out.append((time.perf_counter() - a) / n * 1e6)
+            w.finish()
+    return sorted(ours)[reps // 2], sorted(peer)[reps // 2]
+
+
 def generate_log(path: str, minutes: float) -> int:
     """A `minutes`-long 1 kHz log (ticks, CAN, events), written synchronously."""
     rec = Recorder(path, metadata={"rtctl": {"source": "bench", "rate_hz": str(RATE), "settle_s": "10"}},
@@ -206,6 +235,9 @@ def main(argv=None) -> int:
     print(f"[2] writer sustained {rate:,.0f} records/s vs {need:,} records/s at 1 kHz "
           f"-> headroom x{rate / need:.1f} (writer CPU {need / rate * 100:.1f} % of a core at 1 kHz)")
     print(f"[3] {size / 20000:.0f} bytes per tick on disk (tick + {RX_PER_TICK + TX_PER_TICK} CAN frames, zstd chunks)")
+    ours, peer = message_cost()
+    print(f"[5] adding one message to a chunk: rtctl.mcapwriter {ours:.2f} us, python-mcap's Writer "
+          f"{peer:.2f} us (peer, same run): {peer / ours:.1f}x")
 
     path = os.path.join(tmp, "ten_minutes.mcap")
     a = time.perf_counter()
