@@ -48,7 +48,7 @@ from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveF
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import LoopGC, recv_writing, sleep_until
+from rtctl.loop import LoopGC, answer_begun, recv_writing, sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -506,6 +506,8 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
     writer = node.rec if node.rec is not None and node.rec.inline else None
     deadline = clock() + timeout
     recv, now = node.node.bus.recv, node.now
+    validator = node.validator
+    answer_from = validator.accepted
     while node.answered < k:
         left = deadline - clock()
         if stop():
@@ -513,6 +515,8 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
         msg = recv_writing(recv, min(max(left, 0.0), 0.05), poll_s, writer)   # timeout 0 still takes what is queued
         if msg is not None:
             node.receive(msg, now)
+            if writer is not None and answer_begun(validator, answer_from):
+                writer = None           # the controller's answer has begun: take it all, then write
         elif left <= 0:
             return False
     return True

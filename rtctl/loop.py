@@ -104,6 +104,16 @@ WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices 
 WRITE_BACKLOG_MAX = 32768
 
 
+def answer_begun(validator, accepted_before: int) -> bool:
+    """Lock-step writes its flight record only while the other side computes: from this side's
+    last send until the first valid frame of the other side's answer (``validator.accepted``
+    has moved on from ``accepted_before``). The rest of the answer follows within tens of
+    microseconds, and a write slice begun in between would hold it in the socket (whole
+    entries: a tick's group is ~20 us); frames that fail validation (a flood) do not stop the
+    writing."""
+    return validator.accepted != accepted_before
+
+
 def recv_writing(recv, timeout: float, poll_s: float, writer=None):
     """:func:`recv_polling`, but first, while nothing is on the bus, let ``writer`` (a Recorder
     with ``inline=True``, or None) write its queue in slices of ``WRITE_SLICE_NS``, checking the
@@ -406,8 +416,10 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     clock, wall = time.perf_counter_ns, time.time
     t_est = t_est_arrival = None
     n_rt = 0
+    validator = node.validator
+    writing, answer_from = writer, validator.accepted     # see answer_begun
     while True:
-        msg = recv_writing(recv, wait, poll_s, writer)
+        msg = recv_writing(recv, wait, poll_s, writing)
         t_rx = clock()
         if msg is None or time.monotonic() - last_sync > wait:
             break
@@ -418,6 +430,8 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         k = node.receive(msg, now_guess)
         if node.est is not est:
             t_est, t_est_arrival = t_rx, msg.timestamp
+        if writing is not None and answer_begun(validator, answer_from):
+            writing = None              # the simulator's frames have begun: take them all, then write
         if k is None:
             continue
         if k <= last_k:
@@ -444,6 +458,7 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
                 n_rt += 1
         t_est = None
         ticks += 1
+        writing, answer_from = writer, validator.accepted
         if node.stopped and (stop_seen or exit_on_stop):
             break
     def dist(xs, n):

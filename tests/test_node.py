@@ -180,6 +180,54 @@ def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
     assert not log.truncated and rec.dropped == 0
 
 
+def test_lockstep_does_not_write_once_the_simulators_frames_have_begun(tmp_path):
+    """From the first valid frame of the simulator's burst to the tick the loop only takes
+    frames (a write slice begun in a gap would hold the rest in the socket); it writes after
+    the tick, while the simulator steps."""
+    from rtctl.loop import run_lockstep
+    from rtctl.recorder import Recorder
+
+    events = []
+
+    class Inline(Recorder):
+        def write_for(self, budget_ns):
+            events.append(("write", self.backlog))
+            return super().write_for(budget_ns)
+
+    class Gappy:
+        """The simulator's burst with the bus found empty between its frames."""
+        def __init__(self, frames):
+            self.script = [x for f in frames for x in (can.Message(arbitration_id=f[0], data=f[1],
+                                                                   is_extended_id=False), None)]
+
+        def recv(self, timeout=None):
+            while self.script:
+                item = self.script.pop(0)
+                if item is not None:
+                    events.append(("frame", item.arbitration_id))
+                    return item
+                if timeout == 0.0:      # a look at an empty bus; a wait gets the next frame
+                    return None
+            return None
+    rec = Inline(tmp_path / "gaps.mcap", inline=True)
+    b = Bench()
+    b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec, sync=True)
+    tick = b.node.tick
+
+    def watched_tick(now, sync_tick=None):
+        events.append(("tick", sync_tick))
+        tick(now, sync_tick=sync_tick)
+    b.node.tick = watched_tick
+    burst = [*b.tx.estimate_frames(Estimate(1, 0.0, 24.82, 20.0, 0.0, 0.0, 0.0, 0.0)), b.tx.frame("Sync", (0, b.T))]
+    stats = run_lockstep(b.node, Gappy(burst), b.T, timeout_s=0.05, start_timeout_s=0.05, writer=rec)
+    rec.close()
+    assert stats["sync_ticks"] == 1
+    kinds = [e[0] for e in events]
+    first, t = kinds.index("frame"), kinds.index("tick")
+    assert kinds[first:t] == ["frame"] * len(burst)             # no write in the burst's gaps
+    assert "write" in kinds[t:] and rec.dropped == 0          # the rx records, after the tick
+
+
 def test_lockstep_round_trip_from_arrival_counts_the_wait_in_the_socket():
     import time
 
