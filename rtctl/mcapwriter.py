@@ -16,16 +16,19 @@ zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
 ``chunk_size``. Schemas and channels go to the data section when registered (the spec allows
 them there or in chunks), so a truncated file has them ahead of any chunk that uses them.
 
-``background=True``: a closed chunk is compressed and written by a worker thread, in
-order, so that the thread adding messages (a lock-step loop writing its own flight record in
-the time it waits for the other side) never spends the ~0.3 ms a 128 kB chunk takes. Errors
-there (disk full) are counted in ``errors``; ``finish`` waits for the worker.
+``sliced=True``: a closed chunk is not compressed at once but in pieces of ``COMPRESS_PIECE``
+bytes, each a zstd block of one frame, by :meth:`work`, which the owner calls with a deadline
+in its idle time (a lock-step loop, while it waits for the other side: no thread). A worker
+thread did it before: it woke on the core the other process was running on and took it from
+it for the ~0.5 ms a 128 kB chunk took, seen as the other side's stalls in most lock-step
+ticks slower than 200 us (a one-off trace, not a shipped benchmark). Chunks are written in
+order; ``flush`` and ``finish`` keep their meaning (``finish`` completes the pending work).
 """
 from __future__ import annotations
 
-import queue
+import collections
 import struct
-import threading
+import time
 import zlib
 from collections import defaultdict
 
@@ -41,16 +44,16 @@ __all__ = ["ChunkedWriter"]
 # opcode, record length, channel id, sequence, log time, publish time; then the data
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follows its 9-byte prefix
+# ``sliced``: bytes compressed by one step of work(), a zstd block each: ~17 us at level 1 on
+# these machines, 279 us a 128 kB chunk in 16 steps against 196 us at once (a one-off measurement)
+COMPRESS_PIECE = 8 << 10
 
 
 class ChunkedWriter:
     """Writes an MCAP file to the binary stream ``stream`` (not closed by ``finish``)."""
 
-    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 3, background: bool = False):
+    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 1, sliced: bool = False):
         self._out = stream
-        self._io = threading.Lock()         # the stream and the indexes: the caller vs the worker
-        self.errors = 0
-        self.last_error: str | None = None
         self._chunk_size = int(chunk_size)
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
         self._rb = RecordBuilder()
@@ -67,16 +70,12 @@ class ChunkedWriter:
         self._chunk_n = 0
         self._chunk_t0: int | None = None
         self._chunk_t1 = 0
-        self._jobs: queue.SimpleQueue | None = None
-        if background:
-            self._jobs = queue.SimpleQueue()
-            self._worker = threading.Thread(target=self._work, name="rtctl-mcap-chunks", daemon=True)
-            self._worker.start()
+        # sliced: closed chunks being compressed, oldest first: [data, t0, t1, flush, pos, compressor, parts, crc]
+        self._pending: collections.deque | None = collections.deque() if sliced else None
 
     # -- records outside chunks
     def _emit(self) -> None:
-        with self._io:
-            self._out.write(self._rb.end())
+        self._out.write(self._rb.end())
 
     def start(self, profile: str = "", library: str = "rtctl") -> None:
         self._out.write(MCAP0_MAGIC)
@@ -102,20 +101,18 @@ class ChunkedWriter:
     def add_metadata(self, name: str, data: dict) -> None:
         rb = RecordBuilder()
         Metadata(name=name, metadata=data).write(rb)
-        with self._io:
-            self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=rb.count, name=name))
-            self._out.write(rb.end())
+        self._metadata_indexes.append(MetadataIndex(offset=self._out.tell(), length=rb.count, name=name))
+        self._out.write(rb.end())
         self._n_metadata += 1
 
     def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
         rb = RecordBuilder()
         Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type,
                    data=data).write(rb)
-        with self._io:
-            self._attachment_indexes.append(AttachmentIndex(
-                offset=self._out.tell(), length=rb.count, create_time=create_time, log_time=log_time,
-                data_size=len(data), name=name, media_type=media_type))
-            self._out.write(rb.end())
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=self._out.tell(), length=rb.count, create_time=create_time, log_time=log_time,
+            data_size=len(data), name=name, media_type=media_type))
+        self._out.write(rb.end())
         self._n_attachments += 1
 
     # -- messages
@@ -138,72 +135,90 @@ class ChunkedWriter:
         if len(buf) > self._chunk_size:
             self._close_chunk()
 
+    @property
+    def pending(self) -> bool:
+        """``sliced``: closed chunks are still being compressed (:meth:`work` has more to do)."""
+        return bool(self._pending)
+
     def _close_chunk(self, flush: bool = False) -> None:
-        """Hand the open chunk over (to the worker, or write it now); ``flush``: then flush
+        """Hand the open chunk over (to :meth:`work`, or write it now); ``flush``: then flush
         the stream."""
         if self._chunk_n:
-            job = (self._buf, self._chunk_t0, self._chunk_t1)
-            self._t_first = self._chunk_t0 if self._t_first is None else min(self._t_first, self._chunk_t0)
-            self._t_last = max(self._t_last, self._chunk_t1)
+            data, t0, t1 = self._buf, self._chunk_t0, self._chunk_t1
+            self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+            self._t_last = max(self._t_last, t1)
             self._buf, self._chunk_n, self._chunk_t0, self._chunk_t1 = bytearray(), 0, None, 0
         elif not flush:
             return
         else:
-            job = None
-        if self._jobs is not None:
-            self._jobs.put((job, flush))
-        else:
-            self._write_chunk(job, flush)
-
-    def _write_chunk(self, job, flush: bool) -> None:
-        if job is not None:
-            data, t0, t1 = job            # a bytearray: compressed and checksummed without the GIL
-            compressed = self._zstd.compress(data)
-            rb = RecordBuilder()
-            Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
-                  uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)).write(rb)
-            record = rb.end()
-            with self._io:
-                offset = self._out.tell()
-                self._out.write(record)
-                self._chunk_indexes.append(ChunkIndex(
-                    message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=len(record),
-                    message_index_offsets={}, message_index_length=0, compression="zstd",
-                    compressed_size=len(compressed), uncompressed_size=len(data)))
-        if flush:
-            with self._io:
+            data = None
+        if self._pending is None:
+            if data is not None:
+                self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1)
+            if flush:
                 self._out.flush()
+        elif data is not None:
+            self._pending.append([data, t0, t1, flush, 0, None, [], 0])
+        elif self._pending:
+            self._pending[-1][3] = True     # flush once the last pending chunk is written
+        else:
+            self._out.flush()
 
-    def _work(self) -> None:
-        jobs = self._jobs
-        while True:
-            item = jobs.get()
-            if item is None:
-                return
+    def work(self, deadline_ns: int, clock=time.perf_counter_ns) -> bool:
+        """``sliced``: compress pending chunks, one ``COMPRESS_PIECE`` at a time, until
+        ``deadline_ns`` (of ``clock``; at least one piece), and write each one finished, in
+        order. Returns True if work remains."""
+        pending = self._pending
+        flush_block = zstandard.COMPRESSOBJ_FLUSH_BLOCK
+        while pending:
+            job = pending[0]
+            data, pos, comp = job[0], job[4], job[5]
             try:
-                self._write_chunk(*item)
-            except Exception as e:      # e.g. disk full: the chunk is lost, the run goes on
-                self.errors += 1
-                self.last_error = f"{type(e).__name__}: {e}"
+                if comp is None:            # one stream at a time: compressobjs share the context
+                    comp = job[5] = self._zstd.compressobj(size=len(data))
+                if pos < len(data):
+                    piece = memoryview(data)[pos:pos + COMPRESS_PIECE]
+                    job[6] += (comp.compress(piece), comp.flush(flush_block))
+                    job[7] = zlib.crc32(piece, job[7])
+                    job[4] = pos + len(piece)
+                else:
+                    job[6].append(comp.flush())
+                    pending.popleft()
+                    self._write_chunk(b"".join(job[6]), job[7], len(data), job[1], job[2])
+                    if job[3]:
+                        self._out.flush()
+            except Exception:               # the chunk is lost (the caller counts it), the next goes on
+                if pending and pending[0] is job:
+                    pending.popleft()
+                raise
+            if clock() >= deadline_ns:
+                break
+        return bool(pending)
+
+    def _write_chunk(self, compressed: bytes, crc: int, size: int, t0: int, t1: int) -> None:
+        rb = RecordBuilder()
+        Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
+              uncompressed_crc=crc, uncompressed_size=size).write(rb)
+        record = rb.end()
+        offset = self._out.tell()
+        self._out.write(record)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=len(record),
+            message_index_offsets={}, message_index_length=0, compression="zstd",
+            compressed_size=len(compressed), uncompressed_size=size))
 
     def flush(self) -> None:
-        """Close the open chunk, write it and flush the stream (to the OS, no fsync); with a
-        worker, that happens in the worker, after the chunks handed to it before."""
+        """Close the open chunk, write it and flush the stream (to the OS, no fsync); ``sliced``:
+        once :meth:`work` has written it and the chunks before it."""
         self._close_chunk(flush=True)
-
-    def drain(self) -> None:
-        """Wait until the worker has written everything handed to it (and stop it)."""
-        if self._jobs is not None:
-            self._jobs.put(None)
-            self._worker.join()
-            self._jobs = None
 
     # -- the end
     def finish(self) -> None:
         """The last chunk, DataEnd, the summary (schemas, channels, statistics, chunk,
         attachment and metadata indexes), summary offsets and the footer."""
         self._close_chunk()
-        self.drain()
+        if self._pending:
+            self.work(1 << 62)
         DataEnd(data_section_crc=0).write(self._rb)
         self._emit()
         summary_start = self._out.tell()

@@ -31,8 +31,9 @@ Why it is built this way:
 * Lock-step (``rtctl run --sync``, ``firmware-sim --mode lockstep``): ``inline=True``, no
   writer thread. Each side waits for the other once per tick; in that time the loop itself
   writes its queue in 20 us slices between looks at the bus (``write_for``,
-  ``rtctl.loop.recv_writing``), and a worker compresses and writes the closed chunks (mostly
-  without the GIL). A writer thread paced by windows cost more than the writing: its
+  ``rtctl.loop.recv_writing``), and compresses closed chunks there too, in 8 kB pieces
+  (``ChunkedWriter(sliced=True)``; a chunk worker thread woke on the other process's core and
+  stalled it ~0.5 ms a chunk). A writer thread paced by windows cost more than the writing: its
   wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
   each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
   real time, round trip p99 210-550 us with patched variants, one-off; 3.7-4.2x and 145-169 us
@@ -172,7 +173,7 @@ class Recorder:
         # The writer closes chunks itself at ``chunk_size`` (at a moment of its choosing: inside
         # a window with time left); the ChunkedWriter's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
-        self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), background=inline)
+        self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), sliced=inline)
         self._w.start(profile=profile, library="rtctl.recorder")
         for name, data in (metadata or {}).items():
             self._w.add_metadata(name, {str(k): v if isinstance(v, str) else str(v) for k, v in data.items()})
@@ -208,7 +209,7 @@ class Recorder:
         self._idle = float(idle_s)          # no window for this long: write anyway
         self._flush_reserve = int(flush_reserve_us * 1000)
         atexit.register(self.close)   # a forgotten close still leaves a complete file
-        self._inline = inline         # the loop writes (write_for); chunks go to the mcap worker
+        self._inline = inline         # the loop writes and compresses (write_for); no thread
         if threaded and not inline:
             self._stop = False
             # a small stack: with mlockall every byte of the default 8 MB would be resident
@@ -261,25 +262,34 @@ class Recorder:
     def write_for(self, budget_ns: int) -> bool:
         """``inline=True``: the caller (a lock-step loop, in the time it waits for the other
         side) encodes and writes queued records for about ``budget_ns`` (whole entries: a
-        tick's group is ~20 us) and closes the chunk when it is full or due, for the worker
-        to compress and write. Returns True if records are still queued. No thread shares the
-        GIL with the loop for this: the writer thread's wake-ups, GIL hand-offs and sleeps cost
-        the lock-step HIL more CPU than the writing itself (README, lock-step speed)."""
-        q = self._q
-        if q:
-            clock, popleft, write = time.perf_counter_ns, q.popleft, self._write
-            if len(q) > self.queue_peak:
-                self.queue_peak = len(q)
-            end = clock() + budget_ns
-            with self._lock:
+        tick's group is ~20 us), closes the chunk when it is full or due, and compresses
+        closed chunks in pieces (``ChunkedWriter.work``: at least one piece per call, so that
+        a caller always short of time still gets its chunks to disk). Returns True while
+        records are queued or chunks pending. No thread shares the GIL or a core with the
+        loop for this: a writer thread's wake-ups, GIL hand-offs and sleeps cost the lock-step
+        HIL more CPU than the writing itself, and a chunk worker took the other process's core
+        (README, lock-step speed)."""
+        q, w, clock = self._q, self._w, time.perf_counter_ns
+        end = clock() + budget_ns
+        with self._lock:
+            if q:
+                popleft, write = q.popleft, self._write
+                if len(q) > self.queue_peak:
+                    self.queue_peak = len(q)
                 while True:
                     write(*popleft())
                     if not q or clock() >= end:
                         break
-        if self._flush_due():
-            with self._lock:
-                self._flush()
-        return bool(q)
+            try:
+                if self._flush_due():
+                    self._flush()
+                if w.pending:           # and a piece of a closed chunk, even when out of time
+                    w.work(end, clock)
+            except Exception as e:      # e.g. disk full: that chunk is lost, the run goes on
+                self.write_errors += 1
+                self.last_error = f"{type(e).__name__}: {e}"
+                self._next_flush = time.monotonic() + self._flush_every
+        return bool(q) or w.pending
 
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
@@ -370,7 +380,7 @@ class Recorder:
     def _write_stats(self) -> None:
         t = self._t_last
         rec = {"t": (t - (self._t0 or 0)) / 1e9, "dropped_records": self.dropped,
-               "write_errors": self.write_errors + self._w.errors, "queue_peak": self.queue_peak, **self._extra_stats}
+               "write_errors": self.write_errors, "queue_peak": self.queue_peak, **self._extra_stats}
         self._w.add_message(channel_id=self._channels[self._stats_ch][0], log_time=t,
                             data=dumps(rec), publish_time=t)
 

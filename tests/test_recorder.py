@@ -334,7 +334,7 @@ def test_inline_recorder_writes_only_when_the_loop_lets_it(tmp_path):
     p = tmp_path / "inline.mcap"
     before = {t.name for t in threading.enumerate()}
     rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, inline=True, chunk_size=4096)
-    assert "rtctl-recorder" not in {t.name for t in threading.enumerate()} - before   # no writer thread
+    assert {t.name for t in threading.enumerate()} == before    # no writer thread, no chunk worker
     ch = rec.register("/can/rx", encode=R.encode_can)
     for i in range(2000):
         rec.put(ch, i, (i / 1000, 1, False, b"\x01"))
@@ -346,7 +346,38 @@ def test_inline_recorder_writes_only_when_the_loop_lets_it(tmp_path):
     assert rec.backlog == 0
     rec.close()
     assert rec.write_errors == 0 and summarize(str(p))["can"]["rx"] == 2000
-    with open(p, "rb") as f:                           # several chunks, written by the worker, in order
+    with open(p, "rb") as f:                           # several chunks, in order
         r = make_reader(f)
         assert len(r.get_summary().chunk_indexes) > 3
         assert [m.log_time for _, _, m in r.iter_messages(topics=["/can/rx"])] == list(range(2000))
+
+
+def test_sliced_writer_compresses_a_closed_chunk_in_pieces_and_writes_it_whole(tmp_path):
+    """Lock-step's writer compresses in the loop's waits: one piece per work() step past its
+    deadline, the chunk written (and the file flushed, if asked) once the last piece is done."""
+    from rtctl.mcapwriter import COMPRESS_PIECE, ChunkedWriter
+    p = tmp_path / "sliced.mcap"
+    with open(p, "wb") as f:
+        w = ChunkedWriter(f, chunk_size=1 << 30, sliced=True)
+        w.start(profile="rtctl")
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        cid = w.register_channel("/x", "json", sid)
+        payloads = [json.dumps({"i": i, "v": math.sin(i)}).encode() for i in range(4000)]
+        for i, d in enumerate(payloads):
+            w.add_message(cid, i, d, i)
+        size = w.chunk_bytes
+        f.flush()
+        on_disk = os.path.getsize(p)
+        w.flush()                                     # closes the chunk: nothing compressed yet
+        steps = 0
+        while w.work(0):                              # deadline already passed: one piece a step
+            steps += 1
+            assert os.path.getsize(p) == on_disk     # no part of the chunk on disk before it is done
+        assert steps == -(-size // COMPRESS_PIECE)   # every piece its own step, then the write
+        assert os.path.getsize(p) > on_disk          # written and flushed without finish()
+        assert not w.pending
+        w.finish()
+    with open(p, "rb") as f:
+        r = make_reader(f, validate_crcs=True)
+        assert len(r.get_summary().chunk_indexes) == 1
+        assert [m.data for _, _, m in r.iter_messages()] == payloads
