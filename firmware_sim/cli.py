@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         can_node.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
+    if rec is not None:
+        summary.update(log_dropped=rec.dropped, log_queue_peak=rec.queue_peak)
     if ended in ("lockstep_timeout", "start_timeout"):
         print(f"firmware-sim: {'no controller answered' if ended == 'start_timeout' else 'the controller stopped answering'}"
               f" ({ended}) after {node.ticks} ticks", file=sys.stderr)

@@ -48,7 +48,7 @@ from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveF
                              Estimate, FaultCode, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import LoopGC, answer_begun, recv_writing, sleep_until
+from rtctl.loop import LoopGC, recv_writing, sleep_until
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -113,6 +113,7 @@ class FirmwareNode:
         self.estop = False
         self.trips: list[dict] = []
         self.last_torque_frames: dict[int, bytes] = {}   # replay source: last accepted bytes per ID
+        self.torque_frames = 0          # valid torque frames accepted
         self.answered = -1           # newest tick the controller answered (lock-step handshake)
         self.ctrl_state: int | None = None
         self.ctrl_fault: int | None = None
@@ -195,6 +196,7 @@ class FirmwareNode:
 
     def _accept(self, name: str, values: tuple, fid: int, data, now: float) -> None:
         if fid in self.torque_ids:
+            self.torque_frames += 1
             self.last_torque_frames[fid] = bytes(data)
             s = self.assembler.feed(name, values)
             if s is not None:
@@ -506,8 +508,9 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
     writer = node.rec if node.rec is not None and node.rec.inline else None
     deadline = clock() + timeout
     recv, now = node.node.bus.recv, node.now
-    validator = node.validator
-    answer_from = validator.accepted
+    # write only until the controller's answer to tick k begins (recv_writing): its first torque
+    # frame (the CtrlStatus that ends an answer is often still queued when the next wait begins)
+    answer_from = node.torque_frames
     while node.answered < k:
         left = deadline - clock()
         if stop():
@@ -515,7 +518,7 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
         msg = recv_writing(recv, min(max(left, 0.0), 0.05), poll_s, writer)   # timeout 0 still takes what is queued
         if msg is not None:
             node.receive(msg, now)
-            if writer is not None and answer_begun(validator, answer_from):
+            if writer is not None and node.torque_frames != answer_from:
                 writer = None           # the controller's answer has begun: take it all, then write
         elif left <= 0:
             return False

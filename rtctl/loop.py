@@ -104,21 +104,14 @@ WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices 
 WRITE_BACKLOG_MAX = 32768
 
 
-def answer_begun(validator, accepted_before: int) -> bool:
-    """Lock-step writes its flight record only while the other side computes: from this side's
-    last send until the first valid frame of the other side's answer (``validator.accepted``
-    has moved on from ``accepted_before``). The rest of the answer follows within tens of
-    microseconds, and a write slice begun in between would hold it in the socket (whole
-    entries: a tick's group is ~20 us); frames that fail validation (a flood) do not stop the
-    writing."""
-    return validator.accepted != accepted_before
-
-
 def recv_writing(recv, timeout: float, poll_s: float, writer=None):
     """:func:`recv_polling`, but first, while nothing is on the bus, let ``writer`` (a Recorder
     with ``inline=True``, or None) write its queue in slices of ``WRITE_SLICE_NS``, checking the
     bus between slices: lock-step's own flight record is written in the time this side waits
-    for the other, by this thread, so no writer thread competes for the GIL and a core. A bus
+    for the other, by this thread, so no writer thread competes for the GIL and a core. Both
+    loops pass ``writer`` only while the other side computes: from this side's last send until
+    the first valid frame of the other side's answer; the rest of the answer follows within
+    tens of microseconds, and a slice begun in between would hold it in the socket. A bus
     that is never empty (a flood) would starve the writer: with more than ``WRITE_BACKLOG_MAX``
     entries queued, each frame taken also writes one entry (the flood's own records keep pace)."""
     if writer is not None:
@@ -417,7 +410,9 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     t_est = t_est_arrival = None
     n_rt = 0
     validator = node.validator
-    writing, answer_from = writer, validator.accepted     # see answer_begun
+    # write only until the simulator's next burst begins (recv_writing): the Sync ends a burst,
+    # so a valid frame after the tick is the next one's
+    writing, answer_from = writer, validator.accepted
     while True:
         msg = recv_writing(recv, wait, poll_s, writing)
         t_rx = clock()
@@ -430,7 +425,7 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         k = node.receive(msg, now_guess)
         if node.est is not est:
             t_est, t_est_arrival = t_rx, msg.timestamp
-        if writing is not None and answer_begun(validator, answer_from):
+        if writing is not None and validator.accepted != answer_from:
             writing = None              # the simulator's frames have begun: take them all, then write
         if k is None:
             continue

@@ -126,6 +126,33 @@ def test_lockstep_handshake_applies_tick_k_at_tick_k(rig):
     assert r.node.sets_applied == 5 and r.node.rejects() == {}
 
 
+def test_lockstep_writes_its_record_while_the_controller_computes(rig, tmp_path):
+    """The wait for the controller's answer is the simulator's time to write (inline recorder),
+    until the answer's first torque frame; the CtrlStatus that ended the last answer, still
+    queued when the wait begins, does not end it."""
+    writes = []
+
+    class Inline(Recorder):
+        def write_for(self, budget_ns):
+            writes.append(self.backlog)
+            return super().write_for(budget_ns)
+    rec = Inline(tmp_path / "fw.mcap", inline=True)
+    r = rig(recorder=rec)
+    r.tick(0)                       # answered by TorqueCmd4; the set's CtrlStatus stays queued
+    r.node.lockstep_begin(1)
+    writes.clear()
+    assert not wait_answer(r.node, 1, 0.0)      # no answer yet: the controller computes...
+    assert writes and writes[0] > 0             # ...and the simulator writes its records
+    r.drain()
+    r.answer(1)
+    writes.clear()
+    assert wait_answer(r.node, 1, TIMEOUT)
+    assert writes == []                         # the answer was there: taken, nothing written
+    r.node.end_tick()
+    rec.close()
+    assert rec.dropped == 0 and rec.write_errors == 0
+
+
 def test_plant_held_until_first_enabled_set(rig):
     r = rig()
     x0 = r.node.plant.full_state()

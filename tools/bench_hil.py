@@ -65,8 +65,10 @@ def main(argv=None):
     print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes "
           f"(rtctl run {prio}; both poll {plain['controller'].get('poll_us', '?')} us before sleeping in recv)")
     for name, s in (("no logs", plain), ("both flight records on", logged)):
+        drops = (f"; records dropped: controller {s['controller'].get('log_dropped')}, simulator "
+                 f"{s.get('log_dropped')} (its queue peak {s.get('log_queue_peak')})") if "log_dropped" in s else ""
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
-              f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm)")
+              f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm{drops})")
     print("\n== inside rtctl run: the estimate set's last frame -> last command frame sent: from its arrival"
           " (the kernel's receive timestamp), from taking it off the bus, and (in brackets) from taking the Sync")
     for name, s in (("no logs", plain), ("both flight records on", logged)):
