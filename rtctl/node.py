@@ -56,7 +56,9 @@ class ControllerNode:
         self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
         self.tx = Transmitter(codec)
         # one Message per sent ID, refilled each tick: every transport packs or copies it in send()
-        self._tx_msgs = {fid: can.Message(arbitration_id=fid, data=bytes(codec.by_id[fid].length), is_extended_id=False)
+        mark = echo_filter.mark if echo_filter is not None else 0.0    # see rtctl.can.bus.EchoFilter
+        self._tx_msgs = {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
+                                          is_extended_id=False)
                          for fid in self.tx.tick_ids}
         self.send_timeout = send_timeout_s
         self.validator = FrameValidator(codec)
@@ -342,4 +344,5 @@ class ControllerNode:
                 "overruns": self.overruns, "rejected": {k: v for k, v in self.validator.rejects.items() if v},
                 "accepted": self.validator.accepted, "send_failures": self.send_failures,
                 "recv_failures": self.recv_failures,
-                "error_frames": self.error_frames, "echoes": self.echo.echoes if self.echo is not None else 0}
+                "error_frames": self.error_frames, "echoes": self.echo.echoes if self.echo is not None else 0,
+                "echoes_dropped_by": None if self.echo is None else "kernel" if self.echo.mark else "python"}

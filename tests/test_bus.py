@@ -159,11 +159,17 @@ def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
         assert [v[2] for _, v in got[:4]] == pytest.approx([1.0, 2.0, 3.0, 4.0])
 
         b.send("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7))
-        name, values = a.recv(TIMEOUT)  # a's own five frames come back first and are dropped
+        name, values = a.recv(TIMEOUT)  # a's own five frames never reach it: the kernel dropped them
         assert name == "DriveStatus" and values[-1] == 7
-        assert a.echo.echoes == 5 and b.echo.echoes == 0  # b's echo is still queued
-        assert b.recv(0.2) is None and b.echo.echoes == 1
-        assert a.recv(0.2) is None
+        assert a.echo.mark != b.echo.mark and a.echo.mark and b.echo.mark
+        assert b.recv(0.2) is None and a.recv(0.2) is None
+        assert a.echo.echoes == 0 and b.echo.echoes == 0   # nothing was left for the (id, data) filter
+        # a frame without the mark (as if python-can's datagram changed): that filter drops its echo
+        cid, data = a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 8, 0))
+        a.echo.sent(cid, data)
+        a.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+        assert a.recv(0.2) is None and a.echo.echoes == 1
+        assert b.recv(TIMEOUT)[0] == "CtrlStatus"       # and the others get it
         for node in (a, b):
             assert sum(node.validator.rejects.values()) == 0  # echoes are not rejects
             assert node.foreign_own_id == 0
@@ -183,7 +189,7 @@ def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
         a.send("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0))
         b.send("CtrlStatus", (ControllerState.FAULT, 3, 9, 0))  # misconfigured: same ID as a
         assert a.recv(0.5) is None
-        assert a.echo.echoes == 1 and a.foreign_own_id == 1
+        assert a.echo.echoes == 0 and a.foreign_own_id == 1    # its own echo: dropped by the kernel
     finally:
         a.shutdown()
         b.shutdown()

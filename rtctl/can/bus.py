@@ -13,10 +13,24 @@ udp_multicast hands a node its own frames back. :class:`EchoFilter` drops them b
 remembering the (id, data) of recently sent frames: since every frame carries an alive
 counter and a CRC, its bytes are unique per ID within the 15-frame counter period, so an
 echo cannot be mistaken for another node's frame (and on CAN each ID has one sender).
+
+Given the bus, it also has the kernel drop them before Python sees them (each echo costs a
+python-can receive, ~6 us, and comes in the time the other side's answer is awaited): the
+node's frames carry a random per-node mark in the sender's timestamp field of python-can's
+udp_multicast datagram (a msgpack map whose first entry is ``timestamp``, a float64; every
+receiver replaces the field with its own arrival time, so the mark reaches no one), and a
+classic BPF socket filter on the bus's own socket (``fileno()``) drops datagrams that carry
+it. Only exact own datagrams match; if python-can's layout ever changes, nothing matches and
+the (id, data) filter above still drops the echoes.
 """
 from __future__ import annotations
 
+import ctypes
 import ipaddress
+import os
+import random
+import socket
+import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field, fields
@@ -144,10 +158,13 @@ class EchoFilter:
     reader may lag that many own frames behind before echoes leak through.
     """
 
-    def __init__(self, depth: int = 64):
+    def __init__(self, depth: int = 64, bus: can.BusABC | None = None):
         self.depth = depth
         self._sent: dict[int, deque] = {}
         self.echoes = 0
+        self.mark = 0.0             # the timestamp our frames carry: 0.0, or the kernel filter's mark
+        if bus is not None:
+            self.mark = drop_own_datagrams(bus)
 
     def sent(self, can_id: int, data) -> None:
         q = self._sent.get(can_id)
@@ -172,6 +189,39 @@ class EchoFilter:
         return can_id in self._sent
 
 
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)
+# where the sender's timestamp (float64, big-endian) lies in what a UDP socket's filter sees:
+# the UDP header (8 bytes), then python-can's msgpack map: 0x8b (11 entries), the fixstr
+# key "timestamp" (10 bytes), 0xcb (float64)
+_MARK_OFFSET = 8 + 1 + 10 + 1
+
+
+def drop_own_datagrams(bus: can.BusABC) -> float:
+    """udp_multicast: attach a socket filter to ``bus``'s socket that drops datagrams whose
+    sender's timestamp is a fresh random mark, and return the mark (send frames with
+    ``timestamp=mark``); 0.0 where the bus has no socket or the system refuses (then nothing
+    is dropped)."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return 0.0
+    if not isinstance(fd, int) or fd < 0:
+        return 0.0
+    mark = 1.0 + random.getrandbits(52) / float(1 << 52)   # in [1, 2): finite, never 0.0
+    hi, lo = struct.unpack(">II", struct.pack(">d", mark))
+    ld, jeq, ret = 0x20, 0x15, 0x06         # BPF_LD|BPF_W|BPF_ABS, BPF_JMP|BPF_JEQ|BPF_K, BPF_RET|BPF_K
+    prog = [(ld, 0, 0, _MARK_OFFSET), (jeq, 0, 3, hi), (ld, 0, 0, _MARK_OFFSET + 4), (jeq, 0, 1, lo),
+            (ret, 0, 0, 0), (ret, 0, 0, 0xFFFFFFFF)]
+    code = ctypes.create_string_buffer(b"".join(struct.pack("HBBI", *ins) for ins in prog))
+    try:
+        with socket.socket(fileno=os.dup(fd)) as sock:    # the same socket: the filter is its
+            sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER,
+                            struct.pack("HL", len(prog), ctypes.addressof(code)))
+    except OSError:
+        return 0.0
+    return mark
+
+
 class CanNode:
     """A bus plus codec: sends with per-ID counters, receives validated frames, drops echoes.
 
@@ -189,14 +239,15 @@ class CanNode:
         self.codec = codec
         self.tx = Transmitter(codec)
         self.validator = FrameValidator(codec, max_delta)
-        self.echo = EchoFilter() if echo_filter else None
+        self.echo = EchoFilter(bus=bus) if echo_filter else None
         self.foreign_own_id = 0
+        self._mark = self.echo.mark if self.echo is not None else 0.0
 
     def send_frames(self, frames: Iterable[tuple[int, bytes]], timeout: float | None = None) -> None:
         for can_id, data in frames:
             if self.echo is not None:
                 self.echo.sent(can_id, data)
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+            self.bus.send(can.Message(timestamp=self._mark, arbitration_id=can_id, data=data, is_extended_id=False),
                           timeout=timeout)
 
     def send(self, name: str, values, timeout: float | None = None) -> None:

@@ -70,7 +70,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     # udp_multicast: a non-blocking send (python-can polls the socket first for any timeout > 0,
     # a second syscall per frame; a local datagram socket does not fill up); elsewhere wait up
     # to 0.5 ms for the transmit queue (txqueuelen) before calling it a bus error
-    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter() if udp else None,
+    node = ControllerNode(scenario, codec, bus, echo_filter=EchoFilter(bus=bus) if udp else None,
                           recorder=rec, sync=sync, send_timeout_s=0.0 if udp else 0.0005)
     rt = RealtimeSettings(scenario.runtime)
     signals = signals or Signals()
