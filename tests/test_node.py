@@ -133,27 +133,36 @@ def test_lockstep_runs_a_repeated_sync_once():
     assert ticks == [0, 1, 2]
 
 
-def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
-    from rtctl.loop import run_lockstep
+def watched_sync_node(path, events, record_in_tick=False):
+    """A lock-step Bench whose inline recorder notes ("write", backlog) in ``events`` and whose
+    tick notes ("tick", k) and ("tick done", k); ``record_in_tick``: the tick also queues a
+    record, so that a write inside it would show."""
     from rtctl.recorder import Recorder
 
-    events = []
-
-    class Inline(Recorder):                   # the recorder, watched
+    class Inline(Recorder):
         def write_for(self, budget_ns):
             events.append(("write", self.backlog))
             return super().write_for(budget_ns)
-    rec = Inline(tmp_path / "ls.mcap", inline=True)
+    rec = Inline(path, inline=True)
     b = Bench()
     b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec, sync=True)
     tick = b.node.tick
 
     def watched_tick(now, sync_tick=None):
         events.append(("tick", sync_tick))
-        rec.put(rec._stats_ch, 0, {"t": 0.0})  # a record in hand: a write inside the tick would show
+        if record_in_tick:
+            rec.put(rec._stats_ch, 0, {"t": 0.0})
         tick(now, sync_tick=sync_tick)
         events.append(("tick done", sync_tick))
     b.node.tick = watched_tick
+    return b, rec
+
+
+def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
+    from rtctl.loop import run_lockstep
+
+    events = []
+    b, rec = watched_sync_node(tmp_path / "ls.mcap", events, record_in_tick=True)
     b.estimate()
     b.send([b.tx.frame("Sync", (0, b.T))])
     stats = run_lockstep(b.node, b.bus, b.T, timeout_s=0.05, start_timeout_s=1.0, writer=rec)
@@ -185,14 +194,8 @@ def test_lockstep_does_not_write_once_the_simulators_frames_have_begun(tmp_path)
     frames (a write slice begun in a gap would hold the rest in the socket); it writes after
     the tick, while the simulator steps."""
     from rtctl.loop import run_lockstep
-    from rtctl.recorder import Recorder
 
     events = []
-
-    class Inline(Recorder):
-        def write_for(self, budget_ns):
-            events.append(("write", self.backlog))
-            return super().write_for(budget_ns)
 
     class Gappy:
         """The simulator's burst with the bus found empty between its frames."""
@@ -209,15 +212,7 @@ def test_lockstep_does_not_write_once_the_simulators_frames_have_begun(tmp_path)
                 if timeout == 0.0:      # a look at an empty bus; a wait gets the next frame
                     return None
             return None
-    rec = Inline(tmp_path / "gaps.mcap", inline=True)
-    b = Bench()
-    b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec, sync=True)
-    tick = b.node.tick
-
-    def watched_tick(now, sync_tick=None):
-        events.append(("tick", sync_tick))
-        tick(now, sync_tick=sync_tick)
-    b.node.tick = watched_tick
+    b, rec = watched_sync_node(tmp_path / "gaps.mcap", events)
     burst = [*b.tx.estimate_frames(Estimate(1, 0.0, 24.82, 20.0, 0.0, 0.0, 0.0, 0.0)), b.tx.frame("Sync", (0, b.T))]
     stats = run_lockstep(b.node, Gappy(burst), b.T, timeout_s=0.05, start_timeout_s=0.05, writer=rec)
     rec.close()
