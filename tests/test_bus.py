@@ -178,6 +178,27 @@ def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
         b.shutdown()
 
 
+def test_udp_multicast_marks_differ_though_both_processes_seeded_random_alike(codec):
+    import random
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})
+    nodes = []
+    try:
+        for _ in range(2):
+            random.seed(1234)                       # a scenario seed, the same in both
+            nodes.append(make_node(cfg, codec))
+    except (can.CanInitializationError, OSError) as e:
+        pytest.skip(f"udp_multicast unavailable: {e}")
+    try:
+        a, b = nodes
+        assert a.echo.mark and b.echo.mark and a.echo.mark != b.echo.mark
+        a.send("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0))
+        assert b.recv(TIMEOUT)[0] == "CtrlStatus"   # b drops only its own
+    finally:
+        for n in nodes:
+            n.shutdown()
+
+
 def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
     pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
     cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})

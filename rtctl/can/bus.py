@@ -28,7 +28,6 @@ from __future__ import annotations
 import ctypes
 import ipaddress
 import os
-import random
 import socket
 import struct
 import time
@@ -207,7 +206,9 @@ def drop_own_datagrams(bus: can.BusABC) -> float:
         return 0.0
     if not isinstance(fd, int) or fd < 0:
         return 0.0
-    mark = 1.0 + random.getrandbits(52) / float(1 << 52)   # in [1, 2): finite, never 0.0
+    # in [1, 2): finite, never 0.0; from the OS, not ``random``, which a caller may have seeded
+    # the same way in two processes (then each would drop the other's frames)
+    mark = 1.0 + (int.from_bytes(os.urandom(8), "little") >> 12) / float(1 << 52)
     hi, lo = struct.unpack(">II", struct.pack(">d", mark))
     ld, jeq, ret = 0x20, 0x15, 0x06         # BPF_LD|BPF_W|BPF_ABS, BPF_JMP|BPF_JEQ|BPF_K, BPF_RET|BPF_K
     prog = [(ld, 0, 0, _MARK_OFFSET), (jeq, 0, 3, hi), (ld, 0, 0, _MARK_OFFSET + 4), (jeq, 0, 1, lo),
