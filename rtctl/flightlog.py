@@ -17,6 +17,7 @@ from pathlib import Path
 import yaml
 
 from . import __version__
+from .controller import ControlOutput
 from .recorder import (Recorder, encode_tick, encode_truth, log_message, path_scene_update, pose_message,
                        terrain_attachment, transform_message)
 
@@ -40,7 +41,11 @@ def tick_tuple(out, tick: int, state: str, lateness, compute, est, age, stab_sta
 def encode_tick_parts(parts: tuple) -> dict:
     """The /rtctl/tick encoder for what ControllerNode.record hands over: ``tick_tuple``'s
     arguments (the tick's ControlOutput, counters, estimate, ...), turned into the record in the
-    writer thread."""
+    writer thread. A tick without the law hands (t, motor torque commanded) for its output: the
+    idle ControlOutput is built here (27 fields: 5 us, more than the rest of the hand-off)."""
+    out = parts[0]
+    if out.__class__ is tuple:
+        parts = (ControlOutput.idle(*out), *parts[1:])
     return encode_tick(tick_tuple(*parts))
 
 

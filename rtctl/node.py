@@ -27,7 +27,6 @@ import can
 
 from .can.codec import (ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, DriveStatus, EstimateAssembler, FaultCode,
                         FrameValidator)
-from .controller import ControlOutput
 from .variants import make_controller
 from .flightlog import NS, encode_tick_parts
 from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
@@ -324,8 +323,8 @@ class ControllerNode:
             return
         t_ns = int(now * NS)
         out = self.last_out if self.state == RUNNING else None
-        if out is None:  # the law is not running: zeros, and the torque actually commanded
-            out = ControlOutput.idle(now - self.t_run0 if self.t_run0 else 0.0, self.torque)
+        if out is None:  # the law is not running: zeros and the torque commanded, built by the writer
+            out = (now - self.t_run0 if self.t_run0 else 0.0, self.torque)
         # One hand-off for the tick: its parts as they are (the output and the estimate are not
         # changed after the tick; the writer builds the record) and the frames it sent.
         parts = (out, self.tick_count - 1, STATE_NAMES[self.state], lateness, compute, self._est_tuple,

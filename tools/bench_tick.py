@@ -168,7 +168,7 @@ def main(argv=None):
     compute, transport, handoff, append = compute[skip:], transport[skip:], handoff[skip:], append[skip:]
     ours = [c - t for c, t in zip(compute, transport)]
     row = lambda xs: {q: pct(xs, q) / 1e3 for q in (50, 90, 99)}
-    res = {"ticks": len(compute), "state": stats["state"], "overruns": stats["overruns"],
+    res = {"ticks": len(compute), "state": stats["state"], "fault": stats["fault"], "overruns": stats["overruns"],
            "realtime": stats["realtime"], "compute_us": row(compute), "transport_us": row(transport),
            "ours_us": row(ours), "log_handoff_us": row(handoff), "peer_append_us": row(append), "rx_frames_in_slack": stats.get("rx_frames_in_slack"),
            "floor_5_sends_us": floor}
@@ -177,6 +177,9 @@ def main(argv=None):
         return
     print(f"rtctl run at 1 kHz on udp_multicast, {len(compute)} ticks, state {stats['state']}, "
           f"overruns {stats['overruns']}, frames received between ticks: {stats.get('rx_frames_in_slack')}")
+    if stats["state"] != "RUNNING":     # a safe stop mid-run: the law no longer ran in every tick
+        print(f"WARNING: the controller stopped during the run (fault {stats['fault']}): the figures mix "
+              "ticks with and without the law; run again")
     print("| per tick (us) | p50 | p90 | p99 |")
     print("|---|---|---|---|")
     for name, key in (("compute (as logged)", "compute_us"), ("python-can send/recv in the tick", "transport_us"),
