@@ -4,9 +4,11 @@ For each transport available here (``virtual`` always; ``udp_multicast`` on an i
 ff11: group with hop_limit 0; ``socketcan`` on vcan0 where it exists, e.g. inside
 tools/vcan_qemu.sh), two buses A and B on one channel: the time of ``A.send`` and of the
 ``B.recv(0)`` that returns the frame, and on udp_multicast also A's ``recv`` of its own echo (a
-cost SocketCAN does not have: it does not loop our frames back unless asked). Prints p50/p99 per
-call and the ratio of each transport's send + recv to udp_multicast's, and the cost of one tick
-of ``rtctl run`` in frames (5 sent, 4 estimate frames received, plus 5 echoes on udp_multicast).
+cost SocketCAN does not have: it does not loop our frames back unless asked; rtctl's nodes have
+the kernel drop them, ``rtctl.can.bus.EchoFilter``, so this is the cost that saves). Prints
+p50/p99 per call and the ratio of each transport's send + recv to udp_multicast's, and the cost
+of one tick of ``rtctl run`` in frames (5 sent, 4 estimate frames received), and on udp_multicast
+the same with the 5 echoes taken in Python, as before the kernel dropped them.
 
     .venv/bin/python tools/bench_transport.py [--frames 20000] [--json]
     tools/vcan_qemu.sh .venv/bin/python tools/bench_transport.py    # adds socketcan on vcan0
@@ -71,10 +73,11 @@ def measure(transport: str, frames: int) -> dict:
     out = {"send_us": us(send), "recv_us": us(recv)}
     if echo:
         out["own_echo_recv_us"] = us(echo)
-    # one tick of rtctl run: 5 frames sent, 4 estimate frames received (+ 5 own echoes on udp)
-    n_echo = 5 if transport == "udp_multicast" else 0
-    out["tick_transport_p50_us"] = (5 * out["send_us"]["p50"] + 4 * out["recv_us"]["p50"]
-                                    + n_echo * out.get("own_echo_recv_us", {"p50": 0.0})["p50"])
+    # one tick of rtctl run: 5 frames sent, 4 estimate frames received (the echoes are dropped
+    # in the kernel); and on udp the same with its 5 own echoes received in Python
+    out["tick_transport_p50_us"] = 5 * out["send_us"]["p50"] + 4 * out["recv_us"]["p50"]
+    if echo:
+        out["tick_with_echoes_p50_us"] = out["tick_transport_p50_us"] + 5 * out["own_echo_recv_us"]["p50"]
     return out
 
 
@@ -96,14 +99,16 @@ def main(argv=None):
         print(json.dumps(res))
         return
     print(f"python-can {can.__version__}, {args.frames} frames per transport, same run (us per call)")
-    print("| transport | send p50 | send p99 | recv p50 | recv p99 | own echo p50 | send+recv vs udp | one tick's frames, p50 | tick vs udp |")
+    print("| transport | send p50 | send p99 | recv p50 | recv p99 | own echo p50 | send+recv vs udp | one tick's frames, p50 "
+          "(with the echoes) | tick vs udp |")
     print("|---|---|---|---|---|---|---|---|---|")
     for t, r in res.items():
         e = r.get("own_echo_recv_us")
         echo = f"{e['p50']:.1f}" if e else "-"
+        with_echoes = f" ({r['tick_with_echoes_p50_us']:.0f})" if "tick_with_echoes_p50_us" in r else ""
         print(f"| {t} | {r['send_us']['p50']:.1f} | {r['send_us']['p99']:.1f} | {r['recv_us']['p50']:.1f} | "
               f"{r['recv_us']['p99']:.1f} | {echo} | {r['send_recv_ratio_to_udp']:.2f} | "
-              f"{r['tick_transport_p50_us']:.0f} | {r['tick_ratio_to_udp']:.2f} |")
+              f"{r['tick_transport_p50_us']:.0f}{with_echoes} | {r['tick_ratio_to_udp']:.2f} |")
 
 
 if __name__ == "__main__":
