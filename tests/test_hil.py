@@ -60,7 +60,8 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8"], sim_mode="realtime",
               ctl_args=["--duration", "10"])
     ctl, sim = run.wait()
-    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
+    events = [m["message"] for _, m in messages(run.ctl_log, "/events")]
+    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE", (ctl, events[-5:])   # what stopped it
     assert isinstance(ctl["overruns"], int)
     ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
     assert len(ticks) > 4000
