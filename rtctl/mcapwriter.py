@@ -49,6 +49,16 @@ _MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follow
 COMPRESS_PIECE = 8 << 10
 
 
+class _Compressing:
+    """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it."""
+
+    __slots__ = ("data", "t0", "t1", "flush", "pos", "comp", "parts", "crc")
+
+    def __init__(self, data: bytearray, t0: int, t1: int, flush: bool):
+        self.data, self.t0, self.t1, self.flush = data, t0, t1, flush    # flush: the stream, once written
+        self.pos, self.comp, self.parts, self.crc = 0, None, [], 0
+
+
 class ChunkedWriter:
     """Writes an MCAP file to the binary stream ``stream`` (not closed by ``finish``)."""
 
@@ -66,12 +76,11 @@ class ChunkedWriter:
         self._n_attachments = self._n_metadata = 0
         self._t_first: int | None = None    # over the whole file
         self._t_last = 0
-        self._buf = bytearray()             # the open chunk's records
-        self._chunk_n = 0
+        self._buf = bytearray()             # the open chunk's records (empty: no open chunk)
         self._chunk_t0: int | None = None
         self._chunk_t1 = 0
-        # sliced: closed chunks being compressed, oldest first: [data, t0, t1, flush, pos, compressor, parts, crc]
-        self._pending: collections.deque | None = collections.deque() if sliced else None
+        # sliced: closed chunks being compressed, oldest first
+        self._pending: collections.deque[_Compressing] | None = collections.deque() if sliced else None
 
     # -- records outside chunks
     def _emit(self) -> None:
@@ -125,7 +134,6 @@ class ChunkedWriter:
         buf = self._buf
         buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
-        self._chunk_n += 1
         self._counts[channel_id] += 1
         t0 = self._chunk_t0
         if t0 is None or log_time < t0:
@@ -143,11 +151,11 @@ class ChunkedWriter:
     def _close_chunk(self, flush: bool = False) -> None:
         """Hand the open chunk over (to :meth:`work`, or write it now); ``flush``: then flush
         the stream."""
-        if self._chunk_n:
+        if self._buf:
             data, t0, t1 = self._buf, self._chunk_t0, self._chunk_t1
             self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
             self._t_last = max(self._t_last, t1)
-            self._buf, self._chunk_n, self._chunk_t0, self._chunk_t1 = bytearray(), 0, None, 0
+            self._buf, self._chunk_t0, self._chunk_t1 = bytearray(), None, 0
         elif not flush:
             return
         else:
@@ -158,9 +166,9 @@ class ChunkedWriter:
             if flush:
                 self._out.flush()
         elif data is not None:
-            self._pending.append([data, t0, t1, flush, 0, None, [], 0])
+            self._pending.append(_Compressing(data, t0, t1, flush))
         elif self._pending:
-            self._pending[-1][3] = True     # flush once the last pending chunk is written
+            self._pending[-1].flush = True  # flush once the last pending chunk is written
         else:
             self._out.flush()
 
@@ -172,20 +180,20 @@ class ChunkedWriter:
         flush_block = zstandard.COMPRESSOBJ_FLUSH_BLOCK
         while pending:
             job = pending[0]
-            data, pos, comp = job[0], job[4], job[5]
+            data, pos = job.data, job.pos
             try:
-                if comp is None:            # one stream at a time: compressobjs share the context
-                    comp = job[5] = self._zstd.compressobj(size=len(data))
+                if job.comp is None:        # one stream at a time: compressobjs share the context
+                    job.comp = self._zstd.compressobj(size=len(data))
                 if pos < len(data):
                     piece = memoryview(data)[pos:pos + COMPRESS_PIECE]
-                    job[6] += (comp.compress(piece), comp.flush(flush_block))
-                    job[7] = zlib.crc32(piece, job[7])
-                    job[4] = pos + len(piece)
+                    job.parts += (job.comp.compress(piece), job.comp.flush(flush_block))
+                    job.crc = zlib.crc32(piece, job.crc)
+                    job.pos = pos + len(piece)
                 else:
-                    job[6].append(comp.flush())
+                    job.parts.append(job.comp.flush())
                     pending.popleft()
-                    self._write_chunk(b"".join(job[6]), job[7], len(data), job[1], job[2])
-                    if job[3]:
+                    self._write_chunk(b"".join(job.parts), job.crc, len(data), job.t0, job.t1)
+                    if job.flush:
                         self._out.flush()
             except Exception:               # the chunk is lost (the caller counts it), the next goes on
                 if pending and pending[0] is job:
