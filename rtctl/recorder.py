@@ -36,8 +36,8 @@ Why it is built this way:
   stalled it ~0.5 ms a chunk). A writer thread paced by windows cost more than the writing: its
   wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
   each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
-  real time, round trip p99 210-550 us with patched variants, one-off; 3.7-4.2x and 145-169 us
-  inline, ``tools/bench_hil.py``).
+  real time, round trip p99 210-550 us with patched variants, one-off; inline now 4.4-4.8x and
+  112-147 us, ``tools/bench_hil.py``, README).
 * Messages go to ``rtctl.mcapwriter.ChunkedWriter``: python-mcap's ``Writer.add_message``
   takes 2.9 us a message, ours 0.5 (``tools/bench_recorder.py`` [5]; the file layout is the same).
 * Chunks: the open chunk is one bytearray, and zstandard and crc32 release the GIL while they
@@ -286,10 +286,14 @@ class Recorder:
                 if w.pending:           # and a piece of a closed chunk, even when out of time
                     w.work(end, clock)
             except Exception as e:      # e.g. disk full: that chunk is lost, the run goes on
-                self.write_errors += 1
-                self.last_error = f"{type(e).__name__}: {e}"
-                self._next_flush = time.monotonic() + self._flush_every
+                self._chunk_failed(e)
         return bool(q) or w.pending
+
+    def _chunk_failed(self, e: Exception) -> None:
+        """A chunk could not be written (disk full): counted, its records lost, writing goes on."""
+        self.write_errors += 1
+        self.last_error = f"{type(e).__name__}: {e}"
+        self._next_flush = time.monotonic() + self._flush_every
 
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
@@ -385,7 +389,8 @@ class Recorder:
                             data=dumps(rec), publish_time=t)
 
     def _flush(self) -> None:
-        self._w.flush()  # closes the chunk in progress, writes it and flushes the file to the OS
+        self._w.flush()  # closes the chunk in progress; it is written and the file flushed to the OS
+        # now, or (inline) once write_for has compressed it
         self._next_flush = time.monotonic() + self._flush_every
 
     def _flush_due(self) -> bool:
@@ -445,9 +450,7 @@ class Recorder:
                 elif not q:
                     sleep(0.0005)       # nothing to write yet; the window stays open
             except Exception as e:  # e.g. disk full: keep draining (and losing) rather than block
-                self.write_errors += 1
-                self.last_error = f"{type(e).__name__}: {e}"
-                self._next_flush = time.monotonic() + self._flush_every
+                self._chunk_failed(e)
 
     def close(self) -> None:
         """Drain the queue, write the final ``/rtctl/stats`` record, summary and index."""
