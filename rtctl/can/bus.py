@@ -242,13 +242,14 @@ class CanNode:
         self.validator = FrameValidator(codec, max_delta)
         self.echo = EchoFilter(bus=bus) if echo_filter else None
         self.foreign_own_id = 0
-        self._mark = self.echo.mark if self.echo is not None else 0.0
 
     def send_frames(self, frames: Iterable[tuple[int, bytes]], timeout: float | None = None) -> None:
+        echo = self.echo
+        mark = echo.mark if echo is not None else 0.0
         for can_id, data in frames:
-            if self.echo is not None:
-                self.echo.sent(can_id, data)
-            self.bus.send(can.Message(timestamp=self._mark, arbitration_id=can_id, data=data, is_extended_id=False),
+            if echo is not None:
+                echo.sent(can_id, data)
+            self.bus.send(can.Message(timestamp=mark, arbitration_id=can_id, data=data, is_extended_id=False),
                           timeout=timeout)
 
     def send(self, name: str, values, timeout: float | None = None) -> None:
