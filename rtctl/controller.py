@@ -84,7 +84,6 @@ class TrackingController:
         self.xi = self.xi0 if xi0 is None else xi0
         self.stab.reset()
 
-
     def step(self, t: float, X: float, Y: float, th: float, vx: float, vy: float, w: float) -> ControlOutput:
         d0, m = self.d0, self.m
         ref = self.traj.sample(t)

@@ -98,9 +98,9 @@ def recv_polling(recv, timeout: float, poll_s: float):
 
 
 WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices this long
-# entries; above this every frame taken also writes one. Half the recorder's default queue: a
-# simulator's writer can fall behind in its short waits (~7,000 entries over a 10 s run at
-# 4x), and writing in the tick's critical path costs more than a backlog drained at the end
+# entries; above this every frame taken also writes one (a flood must not starve the writer
+# into dropping). Half the recorder's default queue: writing in the tick's critical path costs
+# more than a backlog written later (a guard at 1,024 cost a tenth of the throughput)
 WRITE_BACKLOG_MAX = 32768
 
 
