@@ -61,6 +61,27 @@ def test_waits_for_an_estimate_then_runs():
     assert b.tick().state == ControllerState.RUNNING
 
 
+def test_a_tick_without_the_law_is_recorded_as_zeros_and_the_torque_commanded(tmp_path):
+    """Waiting for an estimate the tick hands over only its time and torque; the record the
+    writer builds from them is the idle output, as a running tick's has its law's."""
+    import json
+
+    from rtctl.recorder import Recorder
+    from tools.rtctl_log.reader import open_log
+    rec = Recorder(tmp_path / "idle.mcap", inline=True)
+    b = Bench()
+    b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec)
+    for _ in range(3):
+        assert b.tick().state == ControllerState.WAIT_ESTIMATE
+        b.node.record(b.k * b.T, 0.0, 1e-5)
+    while rec.write_for(1 << 30):
+        pass
+    rec.close()
+    ticks = [json.loads(bytes(d)) for _, _, d in open_log(str(tmp_path / "idle.mcap")).messages(["/rtctl/tick"])]
+    assert [m["state"] for m in ticks] == ["WAIT_ESTIMATE"] * 3 and rec.write_errors == 0
+    assert all(m["motor_torque"] == [0.0] * 4 and m["t"] == 0.0 and (m["ctrl"]["u1"], m["ctrl"]["u2"]) == (0.0, 0.0) for m in ticks)
+
+
 def test_singularity_fault_when_the_robot_cannot_move_while_the_reference_does():
     """The estimate keeps saying 'at rest' while the circle's reference moves at 1 m/s."""
     b = Bench("runtime.singular_s=0.5", "runtime.max_tracking_error_m=100")
