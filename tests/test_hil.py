@@ -5,6 +5,7 @@ Every test runs on udp_multicast here and on SocketCAN vcan0 wherever it exists.
 import math
 import signal
 import time
+import warnings
 
 import pytest
 import yaml
@@ -57,11 +58,23 @@ def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     """10 s in real time at the default rate (500 Hz), a circle from rest on the reference terrain."""
-    run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8"], sim_mode="realtime",
-              ctl_args=["--duration", "10"])
+    # The stale-estimate watchdog widened from 25 periods (50 ms) to 0.5 s: on a shared CI VM a
+    # process can stall for more than 50 ms (it did, twice), and the robot's watchdog tripping on
+    # the host's stall is not what this test is about (tests/test_node.py and the freeze
+    # scenario test that watchdog). Such a stall is reported as a warning, and the estimates
+    # must still arrive at their rate.
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8", "runtime.stale_periods=250"],
+              sim_mode="realtime", ctl_args=["--duration", "10"])
     ctl, sim = run.wait()
-    events = [m["message"] for _, m in messages(run.ctl_log, "/events")]
-    assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE", (ctl, events[-5:])   # what stopped it
+    gaps, longest_gap_s, n_received = estimate_gaps(run)
+    if not (ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"):   # say what stopped it, and whose stall it was
+        pytest.fail(f"controller {ctl}\nits last events {[m['message'] for _, m in messages(run.ctl_log, '/events')][-5:]}\n"
+                    f"{gaps}\nsimulator: " + str({k: sim.get(k) for k in (
+                        "ended", "ticks", "overruns", "max_lateness_s", "estimate_sets", "estimates_dropped",
+                        "frames_rx", "rejects", "tx_errors", "log_dropped", "log_queue_peak")}))
+    if longest_gap_s > 0.05:
+        warnings.warn(f"a host stall: no estimate for {longest_gap_s * 1e3:.0f} ms (the default watchdog trips at 50 ms)\n{gaps}")
+    assert n_received > 0.9 * 10 * 500          # the estimates arrived at their rate (sets of 500 Hz)
     assert isinstance(ctl["overruns"], int)
     ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
     assert len(ticks) > 4000
@@ -82,6 +95,22 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     assert min(ctl["overruns"], 255) - 3 <= sent[-1] <= min(ctl["overruns"], 255)
     errors = [m["error"]["pos_norm"] for m in running[-1000:]]
     assert max(errors) < 0.3
+
+
+def estimate_gaps(run) -> tuple[str, float, int]:
+    """The longest waits between EstimateTime frames, sent (the simulator's record, in its tick
+    time) and received (the controller's, wall time), with when they ended: what a stale-estimate
+    fault needs to say which side stalled. Returns that text, the longest wait the controller
+    saw (s) and how many it received."""
+    from rtctl.can.codec import Codec
+    tid = Codec.from_dbc().frame_id("EstimateTime")
+    out = []
+    for who, path, topic in (("sent by the simulator", run.sim_log, "/can/tx"), ("received by the controller", run.ctl_log, "/can/rx")):
+        ts = [t for t, m in messages(path, topic) if m["id"] == tid]
+        gaps = sorted(((b - a) / 1e9, b / 1e9 - ts[0] / 1e9) for a, b in zip(ts, ts[1:]))
+        out.append(f"EstimateTime {who}: {len(ts)} frames, longest gaps (ms, ending at s): "
+                   + ", ".join(f"{g * 1e3:.1f} at {t:.2f}" for g, t in reversed(gaps[-3:])))
+    return "\n".join(out), gaps[-1][0] if gaps else math.inf, len(ts)
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
