@@ -21,6 +21,11 @@ SHORT = ["duration_s=4", "settle_s=2"] if EMULATED else ["duration_s=16", "settl
 # Lock-step equality needs every tick answered: a tick that times out (a hiccup of the emulated
 # VM can exceed the default 1 s) is stepped with the previous torques and the runs part.
 NO_TIMEOUT = ["firmware.lockstep_timeout_s=30"]
+# Real-time runs whose subject is not the stale-estimate watchdog widen it from 25 periods
+# (50 ms) to 0.5 s: on a shared CI VM a process can stall for more than 50 ms (CI saw it twice),
+# and the robot's watchdog tripping on the host's stall is not what they test (test_node and
+# the freeze scenario below test that watchdog).
+STALL_TOLERANT = "runtime.stale_periods=250"
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
@@ -58,12 +63,8 @@ def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     """10 s in real time at the default rate (500 Hz), a circle from rest on the reference terrain."""
-    # The stale-estimate watchdog widened from 25 periods (50 ms) to 0.5 s: on a shared CI VM a
-    # process can stall for more than 50 ms (it did, twice), and the robot's watchdog tripping on
-    # the host's stall is not what this test is about (tests/test_node.py and the freeze
-    # scenario test that watchdog). Such a stall is reported as a warning, and the estimates
-    # must still arrive at their rate.
-    run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8", "runtime.stale_periods=250"],
+    # a stall of the host over 50 ms is reported as a warning; the estimates must still arrive at their rate
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8", STALL_TOLERANT],
               sim_mode="realtime", ctl_args=["--duration", "10"])
     ctl, sim = run.wait()
     gaps, longest_gap_s, n_received = estimate_gaps(run)
@@ -252,7 +253,7 @@ def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(
 
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, transport):
-    run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=30", STALL_TOLERANT], sim_mode="realtime", ctl_args=["--duration", "25"])
     try:
         wait_for(lambda: run.ctl_log.exists() and run.ctl_log.stat().st_size > 200_000, 30, "the controller running")
         run.ctl.send_signal(signal.SIGTERM)
