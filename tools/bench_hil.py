@@ -33,14 +33,18 @@ def pct(xs, q):
     return xs[min(len(xs) - 1, int(q / 100 * len(xs)))]
 
 
-def lockstep(seconds: float, port: int, logs: Path | None, priority: int = 0):
+def lockstep(seconds: float, port: int, logs: Path | None, priority: int = 0, peer: bool = False):
+    """One lock-step run of firmware-sim against `rtctl run --sync` (or, ``peer``, against
+    tools/lockstep_peer.py: the transport's floor); the simulator's summary with the
+    controller's statistics under "controller"."""
     sets = ["--set", "controller.rate_hz=1000", "--set", f"duration_s={seconds}", "--set", "settle_s=1",
             "--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}", "--set", f"bus.extra.port={port}"]
     ctl_log = ["--log", str(logs / "ctl.mcap")] if logs else ["--no-log"]
     sim_log = ["--log", str(logs / "sim.mcap")] if logs else []
-    ctl = subprocess.Popen([str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json",
-                            *(["--priority", str(priority)] if priority else [])],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    prio = ["--priority", str(priority)] if priority else []
+    cmd = ([sys.executable, str(ROOT / "tools" / "lockstep_peer.py"), "paper", *sets, *prio] if peer else
+           [str(BIN / "rtctl"), "run", "paper", *sets, "--sync", *ctl_log, "--json", *prio])
+    ctl = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim = subprocess.run([str(BIN / "firmware-sim"), "paper", *sets, "--mode", "lockstep", *sim_log, "--json"],
                          capture_output=True, text=True, timeout=600)
     out, _ = ctl.communicate(timeout=60)
@@ -58,26 +62,38 @@ def main(argv=None):
     print("== codec: one tick's frames (encode 4 torque + status, decode 4 estimate + drive status)")
     subprocess.run([sys.executable, str(ROOT / "tools" / "bench_codec.py"), "--reps", "20000"], check=True)
     port = 45000 + os.getpid() % 1000
+    floor = lockstep(args.seconds, port + 2, None, args.priority, peer=True)
     plain = lockstep(args.seconds, port, None, args.priority)
     tmp = Path(tempfile.mkdtemp(prefix="rtctl-bench-hil-"))
     logged = lockstep(args.seconds, port + 1, tmp, args.priority)
     prio = f"SCHED_FIFO {args.priority}" if args.priority else "normal scheduling"
     print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes "
-          f"(rtctl run {prio}; both poll {plain['controller'].get('poll_us', '?')} us before sleeping in recv)")
-    for name, s in (("no logs", plain), ("both flight records on", logged)):
-        drops = (f"; records dropped: controller {s['controller'].get('log_dropped')}, simulator "
-                 f"{s.get('log_dropped')} (its queue peak {s.get('log_queue_peak')})") if "log_dropped" in s else ""
+          f"(the controller {prio}; both poll {plain['controller'].get('poll_us', '?')} us before sleeping in recv); "
+          "the peer: tools/lockstep_peer.py, the same bus, polling and five sends a Sync, nothing else")
+    runs = (("peer (transport floor)", floor), ("rtctl run, no logs", plain), ("rtctl run, both records", logged))
+    for name, s in runs:
+        extra = "" if s is floor else f", rms {s['rms_error_m'] * 100:.2f} cm"
+        if "log_dropped" in s:
+            extra += (f"; records dropped: controller {s['controller'].get('log_dropped')}, simulator "
+                      f"{s.get('log_dropped')} (its queue peak {s.get('log_queue_peak')})")
+        ratio = "" if s is floor else f", {floor['ticks_per_s'] / s['ticks_per_s']:.2f}x the peer's time"
         print(f"{name:>24}: {s['ticks_per_s']:.0f} ticks/s = {s['ticks_per_s'] / 1000:.2f}x real time "
-              f"(wall {s['wall_s']:.1f} s, rms {s['rms_error_m'] * 100:.2f} cm{drops})")
-    print("\n== inside rtctl run: the estimate set's last frame -> last command frame sent: from its arrival"
-          " (the kernel's receive timestamp), from taking it off the bus, and (in brackets) from taking the Sync")
-    for name, s in (("no logs", plain), ("both flight records on", logged)):
+              f"(wall {s['wall_s']:.1f} s{extra}{ratio})")
+    print("\n== the estimate set's last frame -> last command frame sent: from its arrival (the kernel's receive"
+          " timestamp), from taking it off the bus, and (in brackets, rtctl run only) from taking the Sync;"
+          " ratio: against the peer")
+    fa, ft = floor["controller"]["arrival_to_send_us"], floor["controller"]["round_trip_us"]
+    for name, s in runs:
         c = s["controller"]
-        a, r, y = c.get("arrival_to_send_us") or {}, c["round_trip_us"], c["sync_to_send_us"]
+        a, r = c.get("arrival_to_send_us") or {}, c["round_trip_us"]
         arr = f"p50 {a['p50']:.0f} / p99 {a['p99']:.0f} us" if a.get("p50") is not None else "n/a"
-        print(f"{name:>24}: from arrival {arr};   taken: p50 {r['p50']:.0f} / p99 {r['p99']:.0f} us, "
-              f"max {r['max']:.0f} us   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f})")
-
+        line = f"{name:>24}: from arrival {arr};   taken: p50 {r['p50']:.0f} / p99 {r['p99']:.0f} us, max {r['max']:.0f} us"
+        if s is not floor:
+            y = c["sync_to_send_us"]
+            line += (f"   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f});   ratio from arrival p50 "
+                     f"{a['p50'] / fa['p50']:.2f}x, p99 {a['p99'] / fa['p99']:.2f}x; taken p50 {r['p50'] / ft['p50']:.2f}x, "
+                     f"p99 {r['p99'] / ft['p99']:.2f}x")
+        print(line)
 
 if __name__ == "__main__":
     main()
