@@ -456,10 +456,15 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         writing, answer_from = writer, validator.accepted
         if node.stopped and (stop_seen or exit_on_stop):
             break
-    def dist(xs, n):
-        xs = sorted(xs[:min(n, len(xs))])
-        return {"p50": xs[len(xs) // 2], "p99": xs[min(len(xs) - 1, int(0.99 * len(xs)))], "max": xs[-1]} if xs \
-            else {"p50": None, "p99": None, "max": None}
     return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6,
-            "round_trip_us": dict(dist(round_trip, n_rt), ticks=n_rt), "sync_to_send_us": dist(sync_to_send, ticks),
-            "arrival_to_send_us": dist([x for x in from_arrival[:n_rt] if x == x], n_rt)}   # no NaN: no timestamp
+            "round_trip_us": dict(percentiles(round_trip[:n_rt]), ticks=n_rt),
+            "sync_to_send_us": percentiles(sync_to_send[:ticks]),
+            "arrival_to_send_us": percentiles([x for x in from_arrival[:n_rt] if x == x])}   # no NaN: no timestamp
+
+
+def percentiles(xs) -> dict:
+    """p50, p99 and max of a sequence of numbers (None each when it is empty)."""
+    xs = sorted(xs)
+    if not xs:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": xs[len(xs) // 2], "p99": xs[min(len(xs) - 1, int(0.99 * len(xs)))], "max": xs[-1]}

@@ -8,7 +8,10 @@
    (the kernel's receive timestamp: it includes any time the frame waited in the socket) and
    from taking it off the bus, to the last command frame sent (the Sync's receive, validation,
    the law, the codec, five sends), p50 and p99, from the controller's own statistics of that
-   run; and from taking the Sync.
+   run; and from taking the Sync;
+4. both against a peer, run first in the same invocation against the same simulator:
+   tools/lockstep_peer.py, the same bus, polling and priority and five sends a Sync and
+   nothing else (python-can's and this machine's floor), as ratios.
 
 Run: .venv/bin/python tools/bench_hil.py [--seconds 10]
 """

@@ -26,20 +26,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import can  # noqa: E402
+
 from rtctl.can.bus import EchoFilter, make_bus, scenario_bus_config  # noqa: E402
-from rtctl.can.codec import ESTIMATE_MESSAGES, Codec, Transmitter  # noqa: E402
+from rtctl.can.codec import ESTIMATE_MESSAGES, Codec, ControllerState, Transmitter  # noqa: E402
 from rtctl.cli.common import scenario_path  # noqa: E402
 from rtctl.config import load_scenario  # noqa: E402
-from rtctl.loop import RealtimeSettings, poll_budget_s, recv_polling  # noqa: E402
-
-RUNNING = 2          # ControllerState.RUNNING in CtrlStatus: the simulator reads it, nothing more
-
-
-def percentiles(xs) -> dict:
-    xs = sorted(xs)
-    if not xs:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": xs[len(xs) // 2], "p99": xs[min(len(xs) - 1, int(0.99 * len(xs)))], "max": xs[-1]}
+from rtctl.loop import RealtimeSettings, percentiles, poll_budget_s, recv_polling  # noqa: E402
 
 
 def run(scenario, timeout_s: float = 2.0, start_timeout_s: float = 60.0) -> dict:
@@ -47,14 +40,13 @@ def run(scenario, timeout_s: float = 2.0, start_timeout_s: float = 60.0) -> dict
     tx = Transmitter(codec)
     bus = make_bus(scenario_bus_config(scenario.bus))
     mark = EchoFilter(bus=bus).mark
-    import can
     msgs = {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
                              is_extended_id=False) for fid in tx.tick_ids}
     est_ids = frozenset(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
     sync_id = codec.frame_id("Sync")
     decode_sync = codec.spec("Sync").decoder
     poll_s = poll_budget_s(scenario.runtime.lockstep_spin_us)
-    zero = (0.0, 0.0, 0.0, 0.0)
+    zero, running = (0.0, 0.0, 0.0, 0.0), int(ControllerState.RUNNING)   # the simulator only reads the state
     from_arrival = array.array("d", bytes(8 * 200_000))
     taken = array.array("d", bytes(8 * 200_000))
     n = ticks = 0
@@ -80,7 +72,7 @@ def run(scenario, timeout_s: float = 2.0, start_timeout_s: float = 60.0) -> dict
             if k <= last_k:
                 continue                        # a repeated Sync 0 of the start-up
             last_k, wait = k, timeout_s
-            for cid, data in tx.tick_frames(k, zero, RUNNING):
+            for cid, data in tx.tick_frames(k, zero, running):
                 m = msgs[cid]
                 m.data = data
                 send(m, timeout=0.0005)
