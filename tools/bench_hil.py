@@ -31,11 +31,6 @@ GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 BIN = Path(sys.executable).parent
 
 
-def pct(xs, q):
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q / 100 * len(xs)))]
-
-
 def lockstep(seconds: float, port: int, logs: Path | None, priority: int = 0, peer: bool = False):
     """One lock-step run of firmware-sim against `rtctl run --sync` (or, ``peer``, against
     tools/lockstep_peer.py: the transport's floor); the simulator's summary with the
@@ -107,10 +102,12 @@ def main(argv=None):
         line = f"{name:>24}: from arrival {arr};   taken: p50 {r['p50']:.0f} / p99 {r['p99']:.0f} us, max {r['max']:.0f} us"
         if s is not floor:
             y = c["sync_to_send_us"]
-            line += (f"   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f});   ratio from arrival p50 "
-                     f"{a['p50'] / fa['p50']:.2f}x, p99 {a['p99'] / fa['p99']:.2f}x; taken p50 {r['p50'] / ft['p50']:.2f}x, "
-                     f"p99 {r['p99'] / ft['p99']:.2f}x")
+            line += f"   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f});   ratio"
+            if a.get("p50") is not None and fa.get("p50") is not None:
+                line += f" from arrival p50 {a['p50'] / fa['p50']:.2f}x, p99 {a['p99'] / fa['p99']:.2f}x;"
+            line += f" taken p50 {r['p50'] / ft['p50']:.2f}x, p99 {r['p99'] / ft['p99']:.2f}x"
         print(line)
+
 
 if __name__ == "__main__":
     main()
