@@ -162,6 +162,29 @@ def warn(msg: str) -> None:
     print(f"rtctl run: warning: {msg}", file=sys.stderr)
 
 
+def rt_throttle() -> tuple[int, int] | None:
+    """The kernel's RT throttling: (sched_rt_runtime_us, sched_rt_period_us), runtime -1 when
+    off; None where /proc does not say."""
+    try:
+        return tuple(int(open(f"/proc/sys/kernel/sched_rt_{n}_us").read()) for n in ("runtime", "period"))
+    except (OSError, ValueError):
+        return None
+
+
+def lockstep_throttle_warning(sched_priority: int, poll_s: float, throttle: tuple[int, int] | None) -> str | None:
+    """What a lock-step loop that polls at SCHED_FIFO should be told when the kernel throttles RT
+    tasks: it can use more than their share of a period, and is then stopped for the rest of it
+    (bench_hil: one ~40-50 ms stall a run, where the round trip is ~0.1 ms); None otherwise."""
+    if sched_priority <= 0 or poll_s <= 0 or throttle is None or throttle[0] < 0:
+        return None
+    runtime, period = throttle
+    return (f"lock-step polls the bus at SCHED_FIFO {sched_priority}, and the kernel throttles RT tasks "
+            f"(kernel.sched_rt_runtime_us {runtime} of each {period} us): once this process has used that "
+            f"much of a period it is stopped for the rest of it, a stall of up to {(period - runtime) / 1000:g} ms "
+            "(runtime.lockstep_spin_us=0 sleeps instead of polling, at some throughput; "
+            "sysctl kernel.sched_rt_runtime_us=-1 turns the kernel's safety net off)")
+
+
 class RealtimeSettings:
     """Apply SCHED_FIFO, affinity, mlockall and cpu_dma_latency; keep what must stay open."""
 

@@ -233,3 +233,13 @@ def test_recv_writing_writes_while_the_bus_is_empty_and_keeps_pace_with_a_flood(
     assert rec.backlog == 0 and calls[-1] == 0.5      # the last call is the sleeping recv
     rec.close()
     assert rec.dropped == 0 and rec.write_errors == 0
+
+
+def test_lockstep_polling_at_sched_fifo_is_told_about_the_kernels_rt_throttling():
+    from rtctl.loop import lockstep_throttle_warning
+    msg = lockstep_throttle_warning(80, 300e-6, (950000, 1000000))
+    assert "SCHED_FIFO 80" in msg and "950000" in msg and "50 ms" in msg and "lockstep_spin_us=0" in msg
+    assert lockstep_throttle_warning(0, 300e-6, (950000, 1000000)) is None      # normal scheduling
+    assert lockstep_throttle_warning(80, 0.0, (950000, 1000000)) is None        # sleeps, does not poll
+    assert lockstep_throttle_warning(80, 300e-6, (-1, 1000000)) is None         # throttling off
+    assert lockstep_throttle_warning(80, 300e-6, None) is None                  # no /proc to say

@@ -27,6 +27,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from rtctl.loop import lockstep_throttle_warning, rt_throttle  # noqa: E402
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
 BIN = Path(sys.executable).parent
 
@@ -51,15 +52,6 @@ def lockstep(seconds: float, port: int, logs: Path | None, priority: int = 0, pe
     return summary
 
 
-def rt_throttle_us() -> int | None:
-    """/proc/sys/kernel/sched_rt_runtime_us: the RT tasks' share of each sched_rt_period_us
-    (1 s); -1 = no throttling; None where the file is not there."""
-    try:
-        return int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
-    except (OSError, ValueError):
-        return None
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -77,11 +69,9 @@ def main(argv=None):
     print(f"\n== lock-step HIL over udp_multicast at 1 kHz, {args.seconds:g} s simulated, two processes "
           f"(the controller {prio}; both poll {plain['controller'].get('poll_us', '?')} us before sleeping in recv); "
           "the peer: tools/lockstep_peer.py, the same bus, polling and five sends a Sync, nothing else")
-    rt_runtime = rt_throttle_us()
-    if args.priority and rt_runtime is not None and rt_runtime >= 0:
-        print(f"   (kernel RT throttling on: sched_rt_runtime_us {rt_runtime} of each second. A SCHED_FIFO loop "
-              "that polls can use more and is then stopped for the rest of that second: a max round trip "
-              "of ~40-50 ms is that, not the tick)")
+    throttled = lockstep_throttle_warning(args.priority, (plain['controller'].get('poll_us') or 0) / 1e6, rt_throttle())
+    if throttled:       # rtctl run says so too, on its stderr
+        print(f"   ({throttled}: a max round trip of ~40-50 ms is that, not the tick)")
     runs = (("peer (transport floor)", floor), ("rtctl run, no logs", plain), ("rtctl run, both records", logged))
     for name, s in runs:
         extra = "" if s is floor else f", rms {s['rms_error_m'] * 100:.2f} cm"
