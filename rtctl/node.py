@@ -25,6 +25,7 @@ import math
 
 import can
 
+from .can.bus import tick_messages
 from .can.codec import (ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, DriveStatus, EstimateAssembler, FaultCode,
                         FrameValidator)
 from .variants import make_controller
@@ -54,11 +55,7 @@ class ControllerNode:
         # from raw sensors the fusion starts from the known initial pose (GPS has no heading at rest)
         self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
         self.tx = Transmitter(codec)
-        # one Message per sent ID, refilled each tick: every transport packs or copies it in send()
-        mark = echo_filter.mark if echo_filter is not None else 0.0    # see rtctl.can.bus.EchoFilter
-        self._tx_msgs = {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
-                                          is_extended_id=False)
-                         for fid in self.tx.tick_ids}
+        self._tx_msgs = tick_messages(codec, self.tx.tick_ids, echo_filter.mark if echo_filter is not None else 0.0)
         self.send_timeout = send_timeout_s
         self.validator = FrameValidator(codec)
         self.echo = echo_filter

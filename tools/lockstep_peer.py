@@ -26,9 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import can  # noqa: E402
-
-from rtctl.can.bus import EchoFilter, make_bus, scenario_bus_config  # noqa: E402
+from rtctl.can.bus import EchoFilter, make_bus, scenario_bus_config, tick_messages  # noqa: E402
 from rtctl.can.codec import ESTIMATE_MESSAGES, Codec, ControllerState, Transmitter  # noqa: E402
 from rtctl.cli.common import scenario_path  # noqa: E402
 from rtctl.config import load_scenario  # noqa: E402
@@ -40,8 +38,7 @@ def run(scenario, timeout_s: float = 2.0, start_timeout_s: float = 60.0) -> dict
     tx = Transmitter(codec)
     bus = make_bus(scenario_bus_config(scenario.bus))
     mark = EchoFilter(bus=bus).mark
-    msgs = {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
-                             is_extended_id=False) for fid in tx.tick_ids}
+    msgs = tick_messages(codec, tx.tick_ids, mark)
     est_ids = frozenset(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
     sync_id = codec.frame_id("Sync")
     decode_sync = codec.spec("Sync").decoder

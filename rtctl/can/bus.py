@@ -223,6 +223,14 @@ def drop_own_datagrams(bus: can.BusABC) -> float:
     return mark
 
 
+def tick_messages(codec: Codec, ids: Iterable[int], mark: float = 0.0) -> dict[int, can.Message]:
+    """One ``can.Message`` per ID, to be refilled (``.data``) and sent each tick: every transport
+    packs or copies a Message in send(), so none needs building per frame. ``mark``: the
+    timestamp our frames carry (:class:`EchoFilter`)."""
+    return {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
+                             is_extended_id=False) for fid in ids}
+
+
 class CanNode:
     """A bus plus codec: sends with per-ID counters, receives validated frames, drops echoes.
 
