@@ -171,6 +171,15 @@ def rt_throttle() -> tuple[int, int] | None:
         return None
 
 
+def fifo_priority() -> int:
+    """This process's SCHED_FIFO priority (as RealtimeSettings applied it, or inherited); 0 if
+    it is not SCHED_FIFO."""
+    try:
+        return os.sched_getparam(0).sched_priority if os.sched_getscheduler(0) == os.SCHED_FIFO else 0
+    except (AttributeError, OSError):  # pragma: no cover - non-Linux
+        return 0
+
+
 def lockstep_throttle_warning(sched_priority: int, poll_s: float, throttle: tuple[int, int] | None) -> str | None:
     """What a lock-step loop that polls at SCHED_FIFO should be told when the kernel throttles RT
     tasks: it can use more than their share of a period, and is then stopped for the rest of it

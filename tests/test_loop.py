@@ -4,6 +4,7 @@ import threading
 import time
 
 import can
+import pytest
 
 from rtctl.loop import NS, SlackReceiver, run_fixed_rate
 
@@ -243,3 +244,22 @@ def test_lockstep_polling_at_sched_fifo_is_told_about_the_kernels_rt_throttling(
     assert lockstep_throttle_warning(80, 0.0, (950000, 1000000)) is None        # sleeps, does not poll
     assert lockstep_throttle_warning(80, 300e-6, (-1, 1000000)) is None         # throttling off
     assert lockstep_throttle_warning(80, 300e-6, None) is None                  # no /proc to say
+
+
+@pytest.mark.parametrize("priority", [80, 0])
+def test_rtctl_run_sync_warns_when_it_polls_at_sched_fifo_under_rt_throttling(monkeypatch, capsys, priority):
+    """The wiring in `rtctl run --sync`: the warning goes out before the loop starts, only at SCHED_FIFO."""
+    import rtctl.loop as loop
+    from rtctl.cli.common import scenario_path
+    from rtctl.cli.run import run_node
+    from rtctl.config import load_scenario
+    ran = []
+    monkeypatch.setattr(loop, "fifo_priority", lambda: priority)
+    monkeypatch.setattr(loop, "rt_throttle", lambda: (950000, 1000000))
+    monkeypatch.setattr(loop, "poll_budget_s", lambda spin_us: spin_us * 1e-6)
+    monkeypatch.setattr(loop, "run_lockstep", lambda *a, **k: ran.append(k["poll_s"]) or {})
+    sc = load_scenario(scenario_path("paper"), ["bus.interface=virtual", "bus.channel=throttle-warning"])
+    run_node(sc, sync=True)
+    err = capsys.readouterr().err
+    assert ran == [sc.runtime.lockstep_spin_us * 1e-6]
+    assert ("kernel throttles RT tasks" in err) == (priority > 0)

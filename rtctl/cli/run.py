@@ -7,7 +7,6 @@ Exit codes: 0 clean, 1 ended in a fault, 2 bad configuration.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import time
@@ -57,8 +56,8 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     from ..can.bus import EchoFilter, UDP_MULTICAST, make_bus, scenario_bus_config
     from ..can.codec import Codec
     from ..flightlog import run_attachments, run_metadata
-    from ..loop import (RealtimeSettings, lockstep_throttle_warning, poll_budget_s, rt_throttle, run_fixed_rate,
-                        run_lockstep, warn)
+    from ..loop import (RealtimeSettings, fifo_priority, lockstep_throttle_warning, poll_budget_s, rt_throttle,
+                        run_fixed_rate, run_lockstep, warn)
     from ..node import ControllerNode
     from ..recorder import REALTIME_CHUNK, Recorder
 
@@ -79,9 +78,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     try:
         if sync:
             poll_s = poll_budget_s(scenario.runtime.lockstep_spin_us)
-            fifo = os.sched_getscheduler(0) == os.SCHED_FIFO     # as applied, or inherited
-            throttled = lockstep_throttle_warning(os.sched_getparam(0).sched_priority if fifo else 0, poll_s,
-                                                  rt_throttle())
+            throttled = lockstep_throttle_warning(fifo_priority(), poll_s, rt_throttle())
             if throttled:
                 warn(throttled)
             loop_stats = run_lockstep(node, bus, scenario.controller.period, should_stop=lambda: signals.stop,
