@@ -105,13 +105,16 @@ def estimate_gaps(run) -> tuple[str, float, int]:
     saw (s) and how many it received."""
     from rtctl.can.codec import Codec
     tid = Codec.from_dbc().frame_id("EstimateTime")
-    out = []
-    for who, path, topic in (("sent by the simulator", run.sim_log, "/can/tx"), ("received by the controller", run.ctl_log, "/can/rx")):
+
+    def gaps(path, topic):      # (gap s, when it ended s), shortest first; and the frame count
         ts = [t for t, m in messages(path, topic) if m["id"] == tid]
-        gaps = sorted(((b - a) / 1e9, b / 1e9 - ts[0] / 1e9) for a, b in zip(ts, ts[1:]))
-        out.append(f"EstimateTime {who}: {len(ts)} frames, longest gaps (ms, ending at s): "
-                   + ", ".join(f"{g * 1e3:.1f} at {t:.2f}" for g, t in reversed(gaps[-3:])))
-    return "\n".join(out), gaps[-1][0] if gaps else math.inf, len(ts)
+        return sorted(((b - a) / 1e9, (b - ts[0]) / 1e9) for a, b in zip(ts, ts[1:])), len(ts)
+    sent, received = gaps(run.sim_log, "/can/tx"), gaps(run.ctl_log, "/can/rx")
+    text = "\n".join(f"EstimateTime {who}: {n} frames, longest gaps (ms, ending at s): "
+                     + ", ".join(f"{g * 1e3:.1f} at {t:.2f}" for g, t in reversed(gs[-3:]))
+                     for who, (gs, n) in (("sent by the simulator", sent), ("received by the controller", received)))
+    rx_gaps, n_rx = received
+    return text, rx_gaps[-1][0] if rx_gaps else math.inf, n_rx
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)

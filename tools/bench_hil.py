@@ -94,7 +94,8 @@ def main(argv=None):
             y = c["sync_to_send_us"]
             line += f"   (Sync: p50 {y['p50']:.0f}, p99 {y['p99']:.0f});   ratio"
             if a.get("p50") is not None and fa.get("p50") is not None:
-                line += f" from arrival p50 {a['p50'] / fa['p50']:.2f}x, p99 {a['p99'] / fa['p99']:.2f}x;"
+                line += (f" from arrival p50 {a['p50'] / fa['p50']:.2f}x (+{a['p50'] - fa['p50']:.0f} us), "
+                         f"p99 {a['p99'] / fa['p99']:.2f}x;")
             line += f" taken p50 {r['p50'] / ft['p50']:.2f}x, p99 {r['p99'] / ft['p99']:.2f}x"
         print(line)
 
