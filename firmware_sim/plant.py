@@ -1,6 +1,6 @@
 """The vehicle the controller drives: the full 3-DOF skid model, or the reduced model (10).
 
-Full model (physics.md, torque sign corrected), body frame at G:
+Full model (docs/physics.md, torque sign corrected), body frame at G:
 
     m (vx' - vy w) = (tau_L + tau_R)/r - R_x
     m (vy' + vx w) = -F_y

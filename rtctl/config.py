@@ -224,7 +224,7 @@ class Terrain:
 
 @dataclass(frozen=True)
 class Plant:
-    """The simulated vehicle: the full skid model (physics.md) or the reduced model (10)."""
+    """The simulated vehicle: the full skid model (docs/physics.md) or the reduced model (10)."""
 
     model: Literal["full", "reduced"] = "full"
     integrator: Literal["rk4", "euler"] = "rk4"

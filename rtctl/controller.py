@@ -5,7 +5,7 @@ Per tick (period T, the configured rate):
 1. pseudo-velocities: eta1 = vx; eta2 = -d0 w (default) or vy;
 2. output z (14) of point D and its derivatives from (q, eta, xi);
 3. stabilizer (19) or (22) -> jerk command r, with the reference jerk z_d''' as feed-forward;
-4. dynamic extension (18), corrected per physics.md erratum 2 (eta1 eta2^2 / d0^2):
+4. dynamic extension (18), corrected per docs/physics.md erratum 2 (eta1 eta2^2 / d0^2):
    xi' = v1 = cos(th) r1 + sin(th) r2 + eta1 eta2^2 / d0^2, u1 = xi,
    u2 = (d0/eta1)(sin(th) r1 - cos(th) r2) - (2/eta1) xi eta2;
    1/eta1 is regularized below eta1_min (eta1 / eta1_min^2) so that a start from rest works;

@@ -1,6 +1,6 @@
 """The skid-steer model shared by the plant and the controller's terrain compensation.
 
-Equations (1), (3)-(5) of the paper with a regularized sign, in the frame of physics.md
+Equations (1), (3)-(5) of the paper with a regularized sign, in the frame of docs/physics.md
 (body x forward, y left, theta counter-clockwise). Pure functions of their arguments.
 """
 from __future__ import annotations

@@ -33,7 +33,7 @@ def matrix_form_torques(robot: Robot, d0: float, th: float, eta1: float, eta2: f
 
 
 def explicit_law(d0, eta1, eta2, u1, u2, R_x, F_y, M_r, robot=ROBOT):
-    """(12) as corrected in physics.md, written out independently of the controller."""
+    """(12) as corrected in docs/physics.md, written out independently of the controller."""
     m, I, r, t = robot.m, robot.I, robot.r, robot.t
     A = m * u1 + (m / d0) * eta2 ** 2 + R_x
     B = (m + I / d0 ** 2) * u2 - (m / d0) * eta1 * eta2 + F_y - M_r / d0

@@ -1,4 +1,4 @@
-"""Sign tests and step-size checks of the skid plant (physics.md)."""
+"""Sign tests and step-size checks of the skid plant (docs/physics.md)."""
 import math
 import random
 
