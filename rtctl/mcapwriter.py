@@ -2,10 +2,9 @@
 
 Why not ``mcap.writer.Writer`` alone: its ``add_message`` builds a ``Message`` dataclass, a
 per-channel message index entry and then writes the record field by field through
-``RecordBuilder`` (seven Python calls and seeks): about 3 us a message on these machines, the
-largest single cost of the flight-record writer (``tools/bench_recorder.py`` prints both). The
-recorder's writer thread shares the GIL with the real-time loop, so that time is taken from
-the tick's process.
+``RecordBuilder`` (seven Python calls and seeks), the largest single cost of the flight-record
+writer (``tools/bench_recorder.py`` compares the two). The recorder's writer thread shares the
+GIL with the real-time loop, so that time is taken from the tick's process.
 
 This writer keeps the same interface (``start``, ``register_schema``, ``register_channel``,
 ``add_metadata``, ``add_attachment``, ``add_message``, ``flush``, ``finish``) and the same file
@@ -19,10 +18,9 @@ them there or in chunks), so a truncated file has them ahead of any chunk that u
 ``sliced=True``: a closed chunk is not compressed at once but in pieces of ``COMPRESS_PIECE``
 bytes, each a zstd block of one frame, by :meth:`work`, which the owner calls with a deadline
 in its idle time (a lock-step loop, while it waits for the other side: no thread). A worker
-thread did it before: it woke on the core the other process was running on and took it from
-it for the ~0.5 ms a 128 kB chunk took, seen as the other side's stalls in most lock-step
-ticks slower than 200 us (a one-off trace, not a shipped benchmark). Chunks are written in
-order; ``flush`` and ``finish`` keep their meaning (``finish`` completes the pending work).
+thread would wake on the core the other process is running on and take it from it for as long
+as a whole chunk takes to compress: a stall of the other side. Chunks are written in order;
+``flush`` and ``finish`` keep their meaning (``finish`` completes the pending work).
 """
 from __future__ import annotations
 
