@@ -106,3 +106,30 @@ def test_halving_the_plant_step_changes_the_paper_path_by_under_1cm():
     assert len(paths[0]) == len(paths[1]) == 50000
     diff = max(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(*paths))
     assert diff < 0.01
+
+
+class _PythonSoil:
+    """Any soil object that is not one of rtctl.terrain's: the plant takes its generic RK4 path."""
+
+    def __init__(self, soil):
+        self.inner = soil
+
+    def soil(self, X, Y):
+        return self.inner.soil(X, Y)
+
+
+@pytest.mark.parametrize("terrain", ["constant", "grid"])
+def test_the_compiled_rk4_kernel_is_the_generic_rk4_to_the_bit(terrain):
+    from rtctl.terrain import make_terrain
+    scen = load_scenario(SCENARIOS / ("paper.yaml" if terrain == "grid" else "paper-constant.yaml"))
+    soil = make_terrain(scen.terrain)
+    start = (1.0, 2.0, 0.3, 0.5, 0.2, -1.0)
+    fast, ref = FullPlant(ROBOT, soil, Plant(), state=start), FullPlant(ROBOT, _PythonSoil(soil), Plant(), state=start)
+    assert fast._grid is not None and ref._grid is None
+    rng = random.Random(3)
+    for _ in range(2000):   # random torques, the robot wandering off the grid and back
+        tq = [rng.uniform(-140, 140) for _ in range(4)]
+        fast.step(tq, 0.002)
+        ref.step(tq, 0.002)
+        assert fast.state == ref.state
+        assert (fast.mu, fast.f_r, fast.on_terrain) == (ref.mu, ref.f_r, ref.on_terrain)
