@@ -92,13 +92,13 @@ class FirmwareNode:
         self.traj = make_trajectory(scenario.trajectory)
         self.sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, self.T)
         # sensors.mode: raw -- GPS fixes, gyro and wheel speeds instead of state estimates
-        self.raw = RawSensors(scenario.sensors, scenario.robot.r, scenario.robot.t, scenario.sensors.seed) \
+        self.raw = RawSensors(scenario.sensors, self.plant.robot.r, self.plant.robot.t, scenario.sensors.seed) \
             if scenario.sensors.mode == "raw" else None
         self.sensor_seq = 0
         self.gps_hacc = min(2.55, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
         self.rng = random.Random(f"corrupt-{scenario.sensors.seed}")   # which frames get a flipped bit
-        self.limit = scenario.robot.motor_torque_limit
+        self.limit = self.plant.limit   # the drives' own limit (plant.robot's, where it differs)
         self.d0 = scenario.controller.d0
         self.watchdog_s = scenario.firmware.watchdog_s
         self.status_every = max(1, round(scenario.controller.rate_hz / scenario.firmware.drive_status_hz))

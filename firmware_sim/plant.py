@@ -223,9 +223,12 @@ class ReducedPlant(FullPlant):
 
 
 def make_plant(scenario, terrain):
+    """The scenario's plant: the robot of ``plant.robot`` (the controller's ``robot`` where it
+    says nothing), so a payload or a wrong geometry is a plant the model does not match."""
     init = scenario.initial
     state = (init.X, init.Y, init.theta, init.vx, init.vy, init.w)
+    robot = scenario.plant_robot
     if scenario.plant.model == "reduced":
-        return ReducedPlant(scenario.robot, terrain, scenario.plant, scenario.controller.d0, state,
+        return ReducedPlant(robot, terrain, scenario.plant, scenario.controller.d0, state,
                             scenario.controller.eta2_source)
-    return FullPlant(scenario.robot, terrain, scenario.plant, state)
+    return FullPlant(robot, terrain, scenario.plant, state)

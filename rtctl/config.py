@@ -6,10 +6,11 @@ path (relative to the scenario file) of a YAML file holding that section. Dotted
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_type_hints
 
 import numpy as np
 
@@ -35,6 +36,24 @@ class Robot:
 
     def check(self) -> None:
         positive(self, "a", "b", "t", "r", "m", "I", "g", "motor_torque_limit", "top_speed")
+
+
+def _plant_robot_check(self) -> None:
+    for f in dataclasses.fields(self):
+        v = getattr(self, f.name)
+        if v is not None and f.name != "name" and not v > 0:
+            raise FieldError(f.name, v, "a positive number (or leave the key out: the value of robot)")
+
+
+# plant.robot: the robot the plant simulates where it differs from the controller's model
+# (``robot``): the keys of Robot, each one given replacing that value for the plant only
+# (a payload: --set plant.robot.m=150.8 --set plant.robot.I=30). Built from Robot's fields so
+# the two cannot drift apart.
+PlantRobot = dataclasses.make_dataclass(
+    "PlantRobot", [(f.name, get_type_hints(Robot)[f.name] | None, None) for f in dataclasses.fields(Robot)],
+    frozen=True, namespace={"check": _plant_robot_check,
+                            "given": lambda self: {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                                                   if getattr(self, f.name) is not None}})
 
 
 @dataclass(frozen=True)
@@ -230,6 +249,7 @@ class Plant:
     integrator: Literal["rk4", "euler"] = "rk4"
     max_step_s: float = 0.0005      # sub-step bound; several sub-steps per control period
     sign_eps: float = 0.01          # m/s, regularized sign tanh(v / eps) of the Coulomb terms
+    robot: PlantRobot = field(default_factory=PlantRobot)   # where the plant is not the controller's model
 
     def check(self) -> None:
         positive(self, "max_step_s", "sign_eps")
@@ -463,6 +483,15 @@ class Scenario:
             raise FieldError("duration_s", self.duration_s, f"at most the trajectory's end time {te} s")
 
     def to_dict(self) -> dict:
+    @property
+    def plant_robot(self) -> Robot:
+        """The robot the plant simulates: ``robot`` with ``plant.robot``'s keys replaced."""
+        return replace(self.robot, **self.plant.robot.given())
+
+    def models(self) -> dict:
+        """Both robots, for summaries and log metadata: the controller's model and the plant."""
+        return {"robot": to_plain(self.robot), "plant_robot": to_plain(self.plant_robot)}
+
         d = to_plain(self)
         d.pop("base_dir", None)
         d.pop("warnings", None)

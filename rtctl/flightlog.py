@@ -8,6 +8,7 @@ log file is self-contained: the resolved scenario, versions, host, rate, the DBC
 """
 from __future__ import annotations
 
+import json
 import math
 import platform
 import socket
@@ -57,6 +58,7 @@ def run_metadata(scenario, source: str, **extra) -> dict:
         "platform": platform.platform(), "rate_hz": repr(scenario.controller.rate_hz),
         "robot_a": repr(scenario.robot.a), "robot_b": repr(scenario.robot.b), "robot_t": repr(scenario.robot.t),
         "settle_s": repr(scenario.settle_s), "d0": repr(scenario.controller.d0),
+        **{k: json.dumps(v) for k, v in scenario.models().items()},   # the controller's model and the plant
     }
     meta.update({k: str(v) for k, v in extra.items()})
     return {"rtctl": meta}

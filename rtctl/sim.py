@@ -79,7 +79,8 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
     k = 0
     raw = scenario.sensors.mode == "raw"
     if raw:
-        sensors = RawSensors(scenario.sensors, scenario.robot.r, scenario.robot.t, scenario.sensors.seed)
+        # the wheels turn at the plant's radius and track; the controller reads them with its model's
+        sensors = RawSensors(scenario.sensors, plant.robot.r, plant.robot.t, scenario.sensors.seed)
         r_w, t_w = scenario.robot.r, scenario.robot.t
     else:
         sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)

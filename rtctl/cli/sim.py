@@ -29,5 +29,5 @@ def run(args) -> int:
     if scenario is None:
         return 2
     result = run_sim(scenario, args.log, args.wire)
-    print_summary(result.summary(), args.json, scenario.warnings)
+    print_summary({**result.summary(), **scenario.models()}, args.json, scenario.warnings)
     return 1 if result.diverged else 0
