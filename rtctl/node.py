@@ -26,8 +26,8 @@ import math
 import can
 
 from .can.bus import tick_messages
-from .can.codec import (ESTIMATE_MESSAGES, TIME_WRAP, ControllerState, DriveStatus, EstimateAssembler, FaultCode,
-                        FrameValidator)
+from .can.codec import (ESTIMATE_MESSAGES, RAW_SENSOR_MESSAGES, ControllerState, DriveStatus, EstimateAssembler,
+                        FaultCode, FrameValidator, wrapped_age)
 from .variants import make_controller
 from .flightlog import NS, encode_tick_parts
 from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
@@ -37,11 +37,6 @@ INIT, WAIT_ESTIMATE, RUNNING, FAULT, STOPPED = (ControllerState.INIT, Controller
 STATE_NAMES = {s: s.name for s in ControllerState}
 ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
-
-def _age(now: float, meas: float) -> float:
-    """now - meas across the 2^32 us wrap of the Time signal."""
-    a = (now - meas) % TIME_WRAP
-    return a - TIME_WRAP if a > TIME_WRAP / 2 else a
 
 
 class ControllerNode:
@@ -67,8 +62,9 @@ class ControllerNode:
         self.drive_id = codec.frame_id("DriveStatus")
         # sensors.mode: raw -- the controller fuses GPS, gyro and wheel speeds itself
         self.raw = scenario.sensors.mode == "raw"
-        self.raw_ids = {codec.frame_id(n): n for n in ("GpsPosition", "GpsFixInfo", "GyroYawRate",
-                                                        "WheelSpeedsFront", "WheelSpeedsRear")}
+        self.raw_ids = {codec.frame_id(n): n for n in RAW_SENSOR_MESSAGES}
+        wrap = codec.limits.time_wrap      # the Time signals' wrap: an age across it
+        self._since = lambda now, meas: wrapped_age(now, meas, wrap)
         self.gps_parts: dict = {}
         self.wheel_parts: dict = {}
         self.wheel_r, self.track_t = scenario.robot.r, scenario.robot.t
@@ -175,11 +171,11 @@ class ControllerNode:
         name, values = r
         if cid in self.est_ids:
             e = self.assembler.feed(name, values)
-            if e is not None and (self.est is None or _age(e.time, self.est.time) > 0):
+            if e is not None and (self.est is None or self._since(e.time, self.est.time) > 0):
                 self.est = e
                 self.est_new_tick = self.tick_count
                 # the measurement time in the loop's time base (the Time signal wraps)
-                self.ctrl.observe(now - _age(now, e.time), (e.x, e.y, e.theta, e.vx, e.vy, e.w))
+                self.ctrl.observe(now - self._since(now, e.time), (e.x, e.y, e.theta, e.vx, e.vy, e.w))
         elif cid in self.raw_ids:
             if self.raw:
                 self._raw_frame(self.raw_ids[cid], values, now)
@@ -216,7 +212,7 @@ class ControllerNode:
                 del self.gps_parts[values[0]]
                 _, X, Y = parts["GpsPosition"]
                 t_fix = parts["GpsFixInfo"][1]
-                pred.gps(now - _age(now, t_fix), X, Y)
+                pred.gps(now - self._since(now, t_fix), X, Y)
             if len(self.gps_parts) > 4:
                 self.gps_parts.pop(next(iter(self.gps_parts)))
             return
@@ -248,7 +244,7 @@ class ControllerNode:
             self.age = now - self.raw_time if self.raw_time is not None else math.nan
         else:
             fresh = est is not None and self.tick_count - self.est_new_tick <= rt.stale_periods
-            self.age = _age(now, est.time) if est is not None else math.nan
+            self.age = self._since(now, est.time) if est is not None else math.nan
         if self.stop_requested and st in (WAIT_ESTIMATE, RUNNING):
             self._trip(now, FaultCode.NONE, "stop requested (signal)")
             st = self.state

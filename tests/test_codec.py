@@ -421,3 +421,63 @@ def test_helpers_refuse_a_dbc_whose_layout_moved(codec):
                    for m in codec.messages.values()])
     with pytest.raises(ValueError, match="DBC layout of CtrlStatus"):
         Transmitter(moved)
+
+
+# ----------------------------------------------------------------------------- limits from the DBC
+
+def test_limits_are_the_dbc_signals_own(codec, db):
+    """Every wrap, modulus and limit the code uses, computed here independently from cantools'
+    view of the DBC (signal length, scale, max)."""
+    def sig(m, s):
+        return db.get_message_by_name(m).get_signal_by_name(s)
+    lim = codec.limits
+    assert lim.time_wrap == 2 ** sig("EstimateTime", "Time").length * sig("EstimateTime", "Time").scale
+    assert lim.estimate_seq_modulo == 2 ** sig("EstimateX", "Seq").length
+    assert lim.tick_modulo == 2 ** sig("TorqueCmd1", "Tick").length
+    assert lim.tick_echo_modulo == 2 ** sig("DriveStatus", "TickEcho").length
+    assert lim.fix_seq_modulo == 2 ** sig("GpsPosition", "FixSeq").length
+    assert lim.sensor_seq_modulo == 2 ** sig("GyroYawRate", "SensorSeq").length
+    assert lim.overruns_max == sig("CtrlStatus", "Overruns").maximum
+    assert lim.sync_period_max == pytest.approx(sig("Sync", "Period").maximum)
+    assert lim.hacc_max == pytest.approx(sig("GpsFixInfo", "HAcc").maximum)
+
+
+def _edited_dbc(tmp_path, *pairs):
+    text = DEFAULT_DBC.read_text()
+    for old, new in pairs:
+        assert text.count(old) >= 1, old
+        text = text.replace(old, new)
+    p = tmp_path / "edited.dbc"
+    p.write_text(text)
+    return p
+
+
+def test_limits_follow_an_edited_dbc(tmp_path):
+    """A wider estimate Seq and a narrower Overruns in the DBC change what the sender and the
+    assembler do, with no code change."""
+    path = _edited_dbc(tmp_path, (" SG_ Seq : 12|8@1+ (1,0) [0|255]", " SG_ Seq : 12|8@1+ (1,0) [0|127]"))
+    with pytest.raises(ValueError, match="Seq: not a wrapping signal"):
+        Codec.from_dbc(path).limits
+    path = _edited_dbc(tmp_path, (" SG_ Overruns : 56|8@1+ (1,0) [0|255]", " SG_ Overruns : 56|8@1+ (1,0) [0|99]"),
+                       (" SG_ SensorSeq : 12|12@1+ (1,0) [0|4095]", " SG_ SensorSeq : 12|10@1+ (1,0) [0|1023]"))
+    c = Codec.from_dbc(path)
+    assert c.limits.overruns_max == 99 and c.limits.sensor_seq_modulo == 1024
+    frames = Transmitter(c).tick_frames(7, (0.0,) * 4, ControllerState.RUNNING, overruns=500)
+    assert CtrlStatus(*c.decode(*frames[-1])[2]).overruns == 99
+
+
+def test_a_dbc_the_code_cannot_use_is_refused_at_start_up(tmp_path):
+    """Value tables that differ from the code's enums, Ticks of different widths, a counter
+    range that is not E2E profile 1's: refused when the codec is built, not on the bus."""
+    path = _edited_dbc(tmp_path, ('VAL_ 16 Source 0 "UNKNOWN" 1 "RTCTL"', 'VAL_ 16 Source 0 "UNKNOWN" 1 "CTRL"'))
+    with pytest.raises(ValueError, match="EStop.Source"):
+        Codec.from_dbc(path)
+    path = _edited_dbc(tmp_path, (" SG_ Tick : 24|32@1+ (1,0) [0|4294967295]", " SG_ Tick : 24|16@1+ (1,0) [0|65535]"))
+    with pytest.raises(ValueError, match="the Tick differs"):
+        Codec.from_dbc(path)
+    path = _edited_dbc(tmp_path, ('BO_ 32 Sync: 8 SIM\n SG_ CRC : 0|8@1+ (1,0) [0|255] "" RTCTL,FIRMWARE,ESTIMATOR,SENSORS\n'
+                                  ' SG_ Counter : 8|4@1+ (1,0) [0|14]',
+                                  'BO_ 32 Sync: 8 SIM\n SG_ CRC : 0|8@1+ (1,0) [0|255] "" RTCTL,FIRMWARE,ESTIMATOR,SENSORS\n'
+                                  ' SG_ Counter : 8|4@1+ (1,0) [0|15]'))
+    with pytest.raises(ValueError, match="Sync: Counter must range"):
+        Codec.from_dbc(path)

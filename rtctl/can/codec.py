@@ -25,13 +25,15 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from enum import IntEnum
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
 
+from ..resources import dbc_path
 from .e2e import COUNTER_MODULO, TxCounters, crc_constant, position_tables
 
-DEFAULT_DBC = Path(__file__).resolve().parents[2] / "config" / "atrv2.dbc"
+DEFAULT_DBC = dbc_path()   # the shipped DBC; a scenario's bus.dbc (rtctl run/firmware-sim --dbc) replaces it
 
 # Reject reasons (the keys of FrameValidator.rejects).
 UNKNOWN_ID = "unknown_id"
@@ -48,7 +50,8 @@ E2E_FIELDS = ("CRC", "Counter")
 
 
 # ----------------------------------------------------------------------------- enums
-# Mirrors of the DBC VAL_ tables (tests check that they agree).
+# Mirrors of the DBC VAL_ tables, by name for the code; Codec.from_dbc refuses a DBC whose
+# tables differ (check_enums).
 
 class ControllerState(IntEnum):
     INIT = 0
@@ -125,6 +128,20 @@ class SignalSpec:
 
     def to_phys(self, raw: int) -> float | int:
         return raw * self.scale + self.offset
+
+    @property
+    def phys_max(self) -> float | int:
+        """The largest physical value the DBC allows."""
+        return max(self.to_phys(self.raw_min), self.to_phys(self.raw_max))
+
+    def wrap(self) -> int | float:
+        """A wrapping signal (a sequence number, a tick, a clock): the physical period after
+        which it repeats, ``2^length`` raw steps (an int for an unscaled signal). Refused for a
+        signal whose DBC range does not span its bits (it could not wrap there)."""
+        if self.signed or self.offset != 0 or (self.raw_min, self.raw_max) != (0, (1 << self.length) - 1):
+            raise ValueError(f"{self.name}: not a wrapping signal (unsigned, offset 0, the DBC range spanning "
+                             f"its {self.length} bits), cannot take its period")
+        return (1 << self.length) * self.scale if self.scale != 1 else 1 << self.length
 
 
 @dataclass(frozen=True)
@@ -238,6 +255,9 @@ def _compile_message(msg, rate_groups: Sequence[str] | None) -> MessageSpec:
     if not (crc and crc.start == 0 and crc.length == 8 and ctr and ctr.start == 8 and ctr.length == 4
             and not crc.is_signed and not ctr.is_signed):
         raise ValueError(f"{name}: needs CRC at bits 0..7 and Counter at bits 8..11 (E2E profile 1 layout)")
+    if (ctr.minimum, ctr.maximum) != (0, COUNTER_MODULO - 1):
+        raise ValueError(f"{name}: Counter must range [0|{COUNTER_MODULO - 1}] (E2E profile 1), the DBC says "
+                         f"[{ctr.minimum}|{ctr.maximum}]")
     payload = tuple(_compile_signal(name, s) for s in msg.signals if s.name not in E2E_FIELDS)
     used = 0xFFF
     for s in payload:
@@ -280,10 +300,23 @@ class Codec:
         db = cantools.database.load_file(str(path), database_format="dbc")
         defs = db.dbc.attribute_definitions if db.dbc else {}
         groups = defs["RateGroup"].choices if "RateGroup" in defs else None
-        return cls(_compile_message(m, groups) for m in db.messages)
+        codec = cls(_compile_message(m, groups) for m in db.messages)
+        check_enums(codec)
+        codec.limits            # derived now: a DBC the code cannot use fails at start-up
+        return codec
 
     def spec(self, name: str) -> MessageSpec:
         return self.messages[name]
+
+    def signal(self, name: str, signal: str) -> SignalSpec:
+        """The compiled spec of payload signal ``signal`` of message ``name``."""
+        spec = self.messages[name]
+        return spec.signals[spec.fields.index(signal)]
+
+    @cached_property
+    def limits(self) -> "Limits":
+        """The protocol's wraps, moduli and limits, read from the message specs (once)."""
+        return Limits.of(self)
 
     def frame_id(self, name: str) -> int:
         return self.messages[name].frame_id
@@ -412,8 +445,68 @@ class FrameValidator:
 
 TORQUE_MESSAGES = ("TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4")
 ESTIMATE_MESSAGES = ("EstimateX", "EstimateY", "EstimateYaw", "EstimateTime")
-TIME_WRAP = (1 << 32) * 1e-6  # EstimateTime.Time wraps after 4294.967296 s
-SEQ_MODULO = 1 << 8
+RAW_SENSOR_MESSAGES = ("GpsPosition", "GpsFixInfo", "GyroYawRate", "WheelSpeedsFront", "WheelSpeedsRear")
+
+# The enums above against the DBC's value tables: checked when a codec is built from a DBC.
+ENUM_SIGNALS = ((ControllerState, "CtrlStatus", "State"), (FaultCode, "CtrlStatus", "Fault"),
+                (FaultCode, "EStop", "Reason"), (DriveFault, "DriveStatus", "Fault"),
+                (EStopSource, "EStop", "Source"), (GpsFixType, "GpsFixInfo", "FixType"))
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the code needs to know of the DBC's numbers, derived from the compiled message
+    specs (:meth:`Codec.limits`), so that the DBC stays their only definition: the period of
+    each wrapping signal and the saturation limits of the others."""
+    time_wrap: float            # EstimateTime.Time (and GpsFixInfo.FixTime, the same clock), s
+    estimate_seq_modulo: int    # EstimateX/Y/Yaw/Time.Seq
+    tick_modulo: int            # TorqueCmd1..4.Tick (and CtrlStatus.Tick, Sync.Tick)
+    tick_echo_modulo: int       # DriveStatus.TickEcho: the low bits of the applied set's Tick
+    fix_seq_modulo: int         # GpsPosition/GpsFixInfo.FixSeq
+    sensor_seq_modulo: int      # GyroYawRate/WheelSpeeds*.SensorSeq
+    overruns_max: int           # CtrlStatus.Overruns saturates here
+    sync_period_max: float      # Sync.Period, s
+    hacc_max: float             # GpsFixInfo.HAcc, m
+
+    @classmethod
+    def of(cls, codec: "Codec") -> "Limits":
+        sig = codec.signal
+
+        def same(what, pairs):
+            """One value shared by several signals (e.g. every Tick); refused if they differ."""
+            vals = {sig(m, s).wrap() for m, s in pairs}
+            if len(vals) != 1:
+                raise ValueError(f"DBC: {what} differs between {', '.join(f'{m}.{s}' for m, s in pairs)}")
+            return vals.pop()
+
+        return cls(
+            time_wrap=same("the time wrap", (("EstimateTime", "Time"), ("GpsFixInfo", "FixTime"))),
+            estimate_seq_modulo=same("the estimate Seq", [(n, "Seq") for n in ESTIMATE_MESSAGES]),
+            tick_modulo=same("the Tick", [*((n, "Tick") for n in TORQUE_MESSAGES), ("CtrlStatus", "Tick"),
+                                          ("Sync", "Tick")]),
+            tick_echo_modulo=sig("DriveStatus", "TickEcho").wrap(),
+            fix_seq_modulo=same("the FixSeq", (("GpsPosition", "FixSeq"), ("GpsFixInfo", "FixSeq"))),
+            sensor_seq_modulo=same("the SensorSeq", [(n, "SensorSeq") for n in RAW_SENSOR_MESSAGES[2:]]),
+            overruns_max=sig("CtrlStatus", "Overruns").phys_max,
+            sync_period_max=sig("Sync", "Period").phys_max,
+            hacc_max=sig("GpsFixInfo", "HAcc").phys_max,
+        )
+
+
+def check_enums(codec: "Codec") -> None:
+    """Refuse a DBC whose value tables differ from the enums the code uses by name."""
+    for enum, msg, name in ENUM_SIGNALS:
+        got = dict(codec.signal(msg, name).choices or {})
+        want = {e.value: e.name for e in enum}
+        if {int(k): str(v) for k, v in got.items()} != want:
+            raise ValueError(f"DBC: the value table of {msg}.{name} is {got}, the code's {enum.__name__} is {want}")
+
+
+def wrapped_age(now: float, then: float, wrap: float) -> float:
+    """``now - then`` for two readings of a clock signal that wraps every ``wrap`` (the
+    nearest difference, in [-wrap/2, wrap/2])."""
+    a = (now - then) % wrap
+    return a - wrap if a > wrap / 2 else a
 
 
 class CtrlStatus(NamedTuple):
@@ -489,6 +582,8 @@ class Transmitter:
         self._torque_enc = tuple(codec.spec(n).encoder for n in TORQUE_MESSAGES)
         self._status_enc = codec.spec("CtrlStatus").encoder
         self._est_ids = tuple(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
+        lim = codec.limits
+        self._overruns_max, self._seq_modulo, self._time_wrap = lim.overruns_max, lim.estimate_seq_modulo, lim.time_wrap
 
     def frame(self, name: str, values) -> tuple[int, bytes]:
         """Any message: values as for :meth:`Codec.encode`; the counter advances per ID."""
@@ -501,7 +596,7 @@ class Transmitter:
         if len(torques) != 4:
             raise ValueError(f"need 4 torques, got {len(torques)}")
         nxt, en = self.counters.next, 1 if enable else 0
-        status = (state, fault, tick, min(overruns, 255))
+        status = (state, fault, tick, min(overruns, self._overruns_max))
         try:
             out = [(fid, enc((en, tick, t), nxt(fid))) for enc, fid, t in zip(self._torque_enc, self._torque_ids, torques)]
             out.append((self._status_id, self._status_enc(status, nxt(self._status_id))))
@@ -514,16 +609,16 @@ class Transmitter:
             raise
 
     def estimate_frames(self, est: Estimate) -> list[tuple[int, bytes]]:
-        """The four frames of one estimate. Theta is wrapped to [-pi, pi); seq taken mod 4096,
-        time mod 4294.967296 s."""
+        """The four frames of one estimate. Theta is wrapped to [-pi, pi); seq and time are
+        taken modulo their signals' wraps (``codec.limits``)."""
         enc, nxt, ids = self.codec.encode, self.counters.next, self._est_ids
-        seq = est.seq % SEQ_MODULO
+        seq = est.seq % self._seq_modulo
         theta = (est.theta + math.pi) % (2 * math.pi) - math.pi
         return [
             (ids[0], enc("EstimateX", (seq, est.x, est.vx), nxt(ids[0]))),
             (ids[1], enc("EstimateY", (seq, est.y, est.vy), nxt(ids[1]))),
             (ids[2], enc("EstimateYaw", (seq, theta, est.w), nxt(ids[2]))),
-            (ids[3], enc("EstimateTime", (seq, est.time % TIME_WRAP), nxt(ids[3]))),
+            (ids[3], enc("EstimateTime", (seq, est.time % self._time_wrap), nxt(ids[3]))),
         ]
 
 
@@ -587,12 +682,13 @@ class EstimateAssembler(_SetAssembler):
     """Feed validated estimate frames; ``feed`` returns an :class:`Estimate` when one completes.
 
     ``latest`` is the newest consistent estimate (all four frames with one Seq) or None.
-    Measurement time is unwrapped across the 2^32 us wrap, assuming a continuous clock;
+    Measurement time is unwrapped across the Time signal's wrap, assuming a continuous clock;
     call :meth:`reset` when the estimator restarts.
     """
 
     def __init__(self, codec: Codec, window: int = 4):
-        super().__init__(codec, ESTIMATE_MESSAGES, "Seq", SEQ_MODULO, window)
+        super().__init__(codec, ESTIMATE_MESSAGES, "Seq", codec.limits.estimate_seq_modulo, window)
+        self._wrap = codec.limits.time_wrap
         self.latest: Estimate | None = None
         self._t_last: float | None = None
         self._t_offset = 0.0
@@ -606,8 +702,8 @@ class EstimateAssembler(_SetAssembler):
         if p is None:
             return None
         (seq, x, vx), (_, y, vy), (_, theta, w), (_, t) = p
-        if self._t_last is not None and t < self._t_last - TIME_WRAP / 2:
-            self._t_offset += TIME_WRAP
+        if self._t_last is not None and t < self._t_last - self._wrap / 2:
+            self._t_offset += self._wrap
         self._t_last = t
         self.latest = Estimate(seq, t + self._t_offset, x, y, theta, vx, vy, w)
         return self.latest
@@ -617,7 +713,7 @@ class TorqueAssembler(_SetAssembler):
     """Firmware side: ``feed`` returns a :class:`TorqueSet` once TorqueCmd1..4 of one tick are in."""
 
     def __init__(self, codec: Codec, window: int = 4, resync: int | None = 3):
-        super().__init__(codec, TORQUE_MESSAGES, "Tick", 1 << 32, window, resync)
+        super().__init__(codec, TORQUE_MESSAGES, "Tick", codec.limits.tick_modulo, window, resync)
         self.latest: TorqueSet | None = None
 
     def feed(self, name: str, values: tuple) -> TorqueSet | None:
