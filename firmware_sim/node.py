@@ -44,8 +44,8 @@ from typing import Callable
 
 import can
 
-from rtctl.can.codec import (TIME_WRAP, TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource,
-                             Estimate, FaultCode, TorqueAssembler)
+from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource, Estimate,
+                             FaultCode, GpsFixType, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
 from rtctl.loop import LoopGC, recv_writing, sleep_until
@@ -57,8 +57,6 @@ from rtctl.trajectory import make_trajectory
 from .events import EventSchedule, PatchedTerrain, describe
 from .plant import make_plant
 from .sensors import EstimateStream, RawSensors
-
-MAX_SYNC_PERIOD = 0.065535  # Sync.Period range in the DBC
 
 
 def _ns(t: float) -> int:
@@ -82,9 +80,11 @@ class FirmwareNode:
         # only an advancing Tick: a sender stuck on an old set must not feed the watchdog
         self.assembler = TorqueAssembler(self.codec, resync=None)
         self.T = scenario.controller.period
-        if self.T > MAX_SYNC_PERIOD:
+        self.limits = lim = self.codec.limits
+        if self.T > lim.sync_period_max:
             raise ValueError(f"controller.rate_hz = {scenario.controller.rate_hz}: the Sync frame's Period "
-                             f"holds at most {MAX_SYNC_PERIOD} s (a rate of at least 15.26 Hz)")
+                             f"holds at most {lim.sync_period_max} s (a rate of at least "
+                             f"{1 / lim.sync_period_max:.2f} Hz)")
         self.n_ticks = int(round(scenario.duration_s / self.T))
         self.terrain = PatchedTerrain(make_terrain(scenario.terrain))
         self.plant = make_plant(scenario, self.terrain)
@@ -95,7 +95,7 @@ class FirmwareNode:
         self.raw = RawSensors(scenario.sensors, self.plant.robot.r, self.plant.robot.t, scenario.sensors.seed) \
             if scenario.sensors.mode == "raw" else None
         self.sensor_seq = 0
-        self.gps_hacc = min(2.55, scenario.sensors.gps.noise.sigma)
+        self.gps_hacc = min(lim.hacc_max, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
         self.rng = random.Random(f"corrupt-{scenario.sensors.seed}")   # which frames get a flipped bit
         self.limit = self.plant.limit   # the drives' own limit (plant.robot's, where it differs)
@@ -281,7 +281,7 @@ class FirmwareNode:
         sat = [int(run and bool(e) and abs(c) > lim) for c, e in zip(self.cmd, self.enable)]
         fault = DriveFault.ESTOP if self.estop else DriveFault.COMMAND_TIMEOUT if self.watchdog else DriveFault.NONE
         return DriveStatus(*sat, ap[0] + ap[3], ap[1] + ap[2], int(self.watchdog), int(run and any(self.enable)),
-                           int(self.estop), int(fault), (self.assembler.newest or 0) & 0xFF)
+                           int(self.estop), int(fault), (self.assembler.newest or 0) % self.limits.tick_echo_modulo)
 
     def _send_status(self) -> None:
         if self.k % self.status_every == 0:
@@ -326,8 +326,9 @@ class FirmwareNode:
             if fix is not None:
                 t_fix, X, Y, seq = fix
                 frames += [f("GpsPosition", (seq, X, Y)),
-                           f("GpsFixInfo", (seq, (t_fix + self.bus_offset) % TIME_WRAP, 5, self.gps_hacc))]
-            self.sensor_seq = (self.sensor_seq + 1) % 4096
+                           f("GpsFixInfo", (seq, (t_fix + self.bus_offset) % self.limits.time_wrap,
+                                            GpsFixType.SIMULATED, self.gps_hacc))]
+            self.sensor_seq = (self.sensor_seq + 1) % self.limits.sensor_seq_modulo
             q = self.sensor_seq
             frames += [f("GyroYawRate", (q, gyro)), f("WheelSpeedsFront", (q, wl, wr)), f("WheelSpeedsRear", (q, wr, wl))]
         except ValueError as exc:   # a diverged plant: not encodable
