@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     from rtctl.configio import ConfigError
     from rtctl.loop import poll_budget_s
 
-    from .node import FirmwareNode, MonotonicPacer, run_lockstep, run_realtime
+    from .node import FirmwareNode, run_lockstep, run_realtime
 
     def fail(msg: str) -> int:
         print(f"firmware-sim: error: {msg}", file=sys.stderr)
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             ended = run_lockstep(node, stop=stop, start_timeout=args.start_timeout,
                                  poll_s=poll_budget_s(scenario.firmware.lockstep_spin_us))
         else:
-            ended = run_realtime(node, MonotonicPacer(), stop=stop, start_timeout=args.start_timeout)
+            ended = run_realtime(node, stop=stop, start_timeout=args.start_timeout)
         wall = time.monotonic() - t_wall
         summary = node.summary(ended)
         summary.update(wall_s=round(wall, 3), ticks_per_s=round(node.ticks / wall, 1) if wall > 0 else None)

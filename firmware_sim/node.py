@@ -24,8 +24,8 @@ Time bases (explicit, because the controller compares them):
     long after the simulator it was started.
 
 Nothing in :class:`FirmwareNode` reads a clock: every method takes the time as an argument.
-:class:`MonotonicPacer` (real-time pacing) and :func:`wait_answer` (the lock-step wait's
-deadline) are the only clock readers, so tests drive the node with an explicit clock.
+:func:`run_realtime` (on a clock passed in, rtctl.clock) and :func:`wait_answer` (the lock-step
+wait's deadline) are the only clock readers, so tests drive the node with an explicit clock.
 
 Drives, as the DBC says: a complete TorqueCmd1..4 set with a Tick newer than the last accepted
 one is applied from the next plant step on and feeds the watchdog; Enable=0 motors get zero
@@ -48,7 +48,8 @@ from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveFault, Drive
                              FaultCode, GpsFixType, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
-from rtctl.loop import LoopGC, recv_writing, sleep_until
+from rtctl.clock import MONOTONIC
+from rtctl.loop import LoopGC, recv_writing
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
 from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
 from rtctl.terrain import make_terrain
@@ -572,35 +573,21 @@ def _lockstep(node: FirmwareNode, stop, max_timeouts, start_timeout, clock, poll
     return "complete"
 
 
-class MonotonicPacer:
-    """The real-time loop's clock: CLOCK_MONOTONIC (what ``time.monotonic`` reads on Linux),
-    slept to absolute deadlines with rtctl.loop.sleep_until (``clock_nanosleep(TIMER_ABSTIME)``)
-    so that lateness never accumulates."""
-
-    @staticmethod
-    def now() -> float:
-        return time.monotonic()
-
-    @staticmethod
-    def sleep_until(deadline: float) -> float:
-        sleep_until(int(deadline * 1e9))
-        return time.monotonic()
-
-
-def run_realtime(node: FirmwareNode, pacer=None, *, stop: Callable[[], bool] = lambda: False,
+def run_realtime(node: FirmwareNode, clock=MONOTONIC, *, stop: Callable[[], bool] = lambda: False,
                  start_timeout: float = 30.0) -> str:
-    """Fixed-rate loop on absolute deadlines t0 + k*T. A tick that starts after the next
-    deadline has passed skips the missed deadlines (counted in ``overruns``; the plant is
-    integrated over them, so plant time stays locked to the clock). Returns "complete",
-    "signal" or "start_timeout" (no set with Enable=1 within ``start_timeout`` s)."""
-    pacer = pacer or MonotonicPacer()
+    """Fixed-rate loop on absolute deadlines t0 + k*T of ``clock`` (rtctl.clock: CLOCK_MONOTONIC,
+    slept to with ``clock_nanosleep(TIMER_ABSTIME)``, so lateness never accumulates); bus time is
+    the clock in seconds. A tick that starts after the next deadline has passed skips the missed
+    deadlines (counted in ``overruns``; the plant is integrated over them, so plant time stays
+    locked to the clock). Returns "complete", "signal" or "start_timeout" (no set with Enable=1
+    within ``start_timeout`` s)."""
     T = node.T
-    t0 = pacer.now()
+    t0 = clock.now_ns() / NS
     k = 0
     while not stop():
         deadline = t0 + k * T
-        woke = pacer.sleep_until(deadline)
-        late = woke - deadline
+        clock.sleep_until_ns(round(deadline * NS))
+        late = clock.now_ns() / NS - deadline
         if late > node.max_lateness_s:
             node.max_lateness_s = late
         node.realtime_tick(deadline)
@@ -610,7 +597,7 @@ def run_realtime(node: FirmwareNode, pacer=None, *, stop: Callable[[], bool] = l
             node.log(deadline, "ERROR", f"no torque set with Enable=1 within {start_timeout} s")
             return "start_timeout"
         k += 1
-        behind = pacer.now() - (t0 + k * T)
+        behind = clock.now_ns() / NS - (t0 + k * T)
         if behind > 0:   # deadline k already passed: go to the newest one, count the skipped
             skip = int(behind // T)
             node.overruns += skip

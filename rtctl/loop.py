@@ -1,12 +1,12 @@
-"""The one module that reads the clock: fixed-rate and lock-step pacing of the controller node.
+"""Fixed-rate and lock-step pacing of the controller node, on a clock passed in (rtctl.clock).
 
-Fixed rate: absolute deadlines on CLOCK_MONOTONIC, slept to with
-``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` (ctypes; relative sleeps drift and pick
-up timer slack), optionally a short spin before the deadline (``runtime.spin_us``). A tick
-that ends after the next deadline is an overrun: the loop skips to the next deadline in the
-future, no catch-up bursts (as ros2_control). Per tick it records wake lateness and compute
-time. The garbage collector is frozen after start-up and disabled; the young generation is
-collected only in slack time, when the tick ended with more than half a period to spare.
+Fixed rate: absolute deadlines, slept to (``clock.sleep_until_ns``; the real clock is
+CLOCK_MONOTONIC with ``clock_nanosleep(TIMER_ABSTIME)``: relative sleeps drift and pick up
+timer slack), optionally a short spin before the deadline (``runtime.spin_us``). A tick that
+ends after the next deadline is an overrun: the loop skips to the next deadline in the future,
+no catch-up bursts (as ros2_control). Per tick it records wake lateness and compute time. The
+garbage collector is frozen after start-up and disabled; the young generation is collected
+only in slack time, when the tick ended with more than half a period to spare.
 
 Receiving in slack time (``runtime.rx_in_slack``, the default): python-can's recv is most of a
 tick's cost (on udp_multicast a select, a recvmsg, a msgpack decode and a Message per frame,
@@ -17,7 +17,9 @@ interrupt fills a mailbox that the control task reads. The tick then only reads 
 consistent estimate. The thread never runs inside a tick: a lock held by the tick keeps the
 node's state its own, and outside its window the thread waits on an event, not the GIL. A frame
 that arrives inside the tick or in the last ``guard_us`` before a wake-up is handled after that
-tick (its age shows it); the tick makes no recv call.
+tick (its age shows it); the tick makes no recv call. On a simulated clock (``ManualClock``,
+tests) the receiver runs each window in the loop's thread as it opens (``rx_thread=False``):
+the same window, the same order, no thread to race.
 
 Real-time settings (SCHED_FIFO, CPU affinity, mlockall, /dev/cpu_dma_latency) are applied
 on request, each with a clear warning where the system refuses.
@@ -37,36 +39,13 @@ import sys
 import threading
 import time
 
-CLOCK_MONOTONIC = 1
-TIMER_ABSTIME = 1
-NS = 1_000_000_000
-
-
-class _Timespec(ctypes.Structure):
-    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-
+from rtctl.clock import MONOTONIC, NS, sleep_until  # noqa: F401  (sleep_until: for the tools)
 
 try:
     _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    _clock_nanosleep = _libc.clock_nanosleep
-    _clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.c_void_p]
     _libc.mlockall.argtypes = [ctypes.c_int]
 except (OSError, AttributeError):  # pragma: no cover - non-Linux
     _libc = None
-    _clock_nanosleep = None
-
-
-def sleep_until(deadline_ns: int, _ts=_Timespec()) -> None:
-    """Sleep until CLOCK_MONOTONIC reaches deadline_ns (absolute), EINTR-safe."""
-    if _clock_nanosleep is None:
-        dt = (deadline_ns - time.monotonic_ns()) / NS
-        if dt > 0:
-            time.sleep(dt)
-        return
-    _ts.tv_sec, _ts.tv_nsec = divmod(deadline_ns, NS)
-    ref = ctypes.byref(_ts)
-    while _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, ref, None) == 4:  # EINTR: sleep on
-        pass
 
 
 def poll_budget_s(spin_us: int) -> float:
@@ -82,8 +61,7 @@ def poll_budget_s(spin_us: int) -> float:
 def recv_polling(recv, timeout: float, poll_s: float):
     """``recv(timeout)``, after polling the bus for up to ``poll_s``. In lock-step each side
     waits for the other once per tick; a frame that comes within the budget is taken without
-    the sleep and wake-up in between (tens of microseconds each in a VM), which is most of a
-    lock-step tick's wall time here (README, lock-step throughput)."""
+    the sleep and wake-up in between, which can be most of a lock-step tick's wall time."""
     if poll_s > 0.0:
         msg = recv(0.0)
         if msg is not None:
@@ -100,7 +78,7 @@ def recv_polling(recv, timeout: float, poll_s: float):
 WRITE_SLICE_NS = 20_000     # lock-step: the flight record is written in slices this long
 # entries; above this every frame taken also writes one (a flood must not starve the writer
 # into dropping). Half the recorder's default queue: writing in the tick's critical path costs
-# more than a backlog written later (a guard at 1,024 cost a tenth of the throughput)
+# more than a backlog written later, so the guard is set high
 WRITE_BACKLOG_MAX = 32768
 
 
@@ -130,9 +108,8 @@ class LoopGC:
     """No collection can start inside a tick, in either loop: everything alive at the start is
     frozen (never scanned again) and automatic collection is off for the loop's run; the loop
     collects the young generation in its slack (fixed rate) or, with ``idle(k)``, every
-    ``every`` ticks while this side waits for the other (lock-step). (Lock-step with the
-    collector on: now and then a tick took a full collection of the flight-record queue, up to
-    30 ms; a one-off observation, the max of the round trip, not a shipped benchmark.)"""
+    ``every`` ticks while this side waits for the other (lock-step). With the collector on, a
+    tick could take a full collection of the flight-record queue: tens of milliseconds."""
 
     def __init__(self, every: int = 64):
         self.every = every
@@ -183,7 +160,7 @@ def fifo_priority() -> int:
 def lockstep_throttle_warning(sched_priority: int, poll_s: float, throttle: tuple[int, int] | None) -> str | None:
     """What a lock-step loop that polls at SCHED_FIFO should be told when the kernel throttles RT
     tasks: it can use more than their share of a period, and is then stopped for the rest of it
-    (bench_hil: one ~40-50 ms stall a run, where the round trip is ~0.1 ms); None otherwise."""
+    (a stall hundreds of times a lock-step round trip); None otherwise."""
     if sched_priority <= 0 or poll_s <= 0 or throttle is None or throttle[0] < 0:
         return None
     runtime, period = throttle
@@ -240,19 +217,22 @@ class RealtimeSettings:
 
 class SlackReceiver:
     """Takes frames off ``bus`` in the windows ``open_window(wake_ns)`` opens (from now until
-    ``guard_us`` before the loop's next wake-up) and calls ``handle(msg, t_s)`` for each, in bus
-    order, holding ``lock`` and only inside a window; the tick holds ``lock`` too, so the two
-    never interleave. ``t_s`` is when the frame was taken off the bus: its arrival, except for a
-    frame that waited through a tick (then the next window's start). The lock is never held
+    ``guard_us`` before the loop's next wake-up, on ``clock``) and calls ``handle(msg, t_s)`` for
+    each, in bus order, holding ``lock`` and only inside a window; the tick holds ``lock`` too, so
+    the two never interleave. ``t_s`` is when the frame was taken off the bus: its arrival, except
+    for a frame that waited through a tick (then the next window's start). The lock is never held
     while recv waits (a thread descheduled in there would hold up the tick): a frame taken as a
     window closes waits for the next. A recv that raises goes to ``on_error(exc, t_s)`` the same
-    way. Frames still on the bus when the loop ends are not handled."""
+    way. Frames still on the bus when the loop ends are not handled. ``thread=False``: no thread,
+    ``open_window`` runs the window itself (a simulated clock, whose bus's waits advance it)."""
 
-    def __init__(self, bus, handle, guard_us: float = 100.0, on_error=None):
+    def __init__(self, bus, handle, guard_us: float = 100.0, on_error=None, clock=MONOTONIC,
+                 thread: bool = True):
         self._recv = bus.recv
         self._handle = handle
         self._on_error = on_error           # on_error(exc, now_s): recv raised (a bus error)
         self._guard = int(guard_us * 1000)
+        self._now = clock.now_ns
         self.lock = threading.Lock()
         self._window = threading.Event()
         self._end = 0
@@ -261,6 +241,9 @@ class SlackReceiver:
         self.frames = 0                     # frames handled
         self.errors = 0                     # recv errors, and exceptions from handle (node bugs)
         self.last_error: str | None = None
+        self._thread = None
+        if not thread:
+            return
         old = threading.stack_size(256 << 10)   # resident under mlockall: keep it small
         try:
             self._thread = threading.Thread(target=self._run, name="rtctl-rx", daemon=True)
@@ -270,38 +253,44 @@ class SlackReceiver:
 
     def open_window(self, wake_ns: int) -> None:
         self._end = wake_ns - self._guard
-        self._window.set()
+        if self._thread is None:
+            self._serve(self._end)
+        else:
+            self._window.set()
 
     def _run(self) -> None:
-        recv, lock, window, clock = self._recv, self.lock, self._window, time.monotonic_ns
-        pending = self._pending
+        window = self._window
         while not self._stop:
             if not window.wait(0.1):
                 continue
             window.clear()
-            end = self._end
-            while not self._stop:
-                if pending:
-                    with lock:
-                        if not self._handle_pending(end):
-                            break           # a tick has begun or is about to: after it
-                left = end - clock()
-                if left <= 0:
-                    break
-                try:                        # no lock held while recv waits
-                    msg = recv(left / NS)
-                except Exception as exc:    # a bus error: reported in order, inside a window,
-                    pending.append((exc, clock()))     # and this window ends (no busy retry)
-                    with lock:
-                        self._handle_pending(end)
-                    break
-                if msg is not None:
-                    pending.append((msg, clock()))
+            self._serve(self._end)
+
+    def _serve(self, end: int) -> None:
+        """One window: take frames off the bus until ``end``, handing them over in order."""
+        recv, lock, clock, pending = self._recv, self.lock, self._now, self._pending
+        while not self._stop:
+            if pending:
+                with lock:
+                    if not self._handle_pending(end):
+                        return              # a tick has begun or is about to: after it
+            left = end - clock()
+            if left <= 0:
+                return
+            try:                            # no lock held while recv waits
+                msg = recv(left / NS)
+            except Exception as exc:        # a bus error: reported in order, inside a window,
+                pending.append((exc, clock()))     # and this window ends (no busy retry)
+                with lock:
+                    self._handle_pending(end)
+                return
+            if msg is not None:
+                pending.append((msg, clock()))
 
     def _handle_pending(self, end: int) -> bool:
         """Hand what was taken off the bus to the node, in order, until ``end`` (lock held);
         False if the window closed first."""
-        pending, handle, clock = self._pending, self._handle, time.monotonic_ns
+        pending, handle, clock = self._pending, self._handle, self._now
         while pending:
             if clock() >= end:
                 return False
@@ -325,26 +314,29 @@ class SlackReceiver:
     def close(self) -> None:
         self._stop = True
         self._window.set()
-        self._thread.join(1.0)
+        if self._thread is not None:
+            self._thread.join(1.0)
 
 
 def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us: int = 0,
                    should_stop=lambda: False, exit_on_stop: bool = False, should_rearm=lambda: False,
-                   writer=None, rx_in_slack: bool = False) -> dict:
-    """Tick ``node`` every period until the duration ends, or the node has stopped after a
-    stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder) gets
-    ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
-    inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus and hands them to the node between
-    ticks (the first window opens after the first tick); otherwise the tick drains the bus
-    itself first."""
+                   writer=None, rx_in_slack: bool = False, clock=MONOTONIC, rx_thread: bool = True) -> dict:
+    """Tick ``node`` every period of ``clock`` until the duration ends, or the node has stopped
+    after a stop request (or after a fault, with ``exit_on_stop``). ``writer`` (the recorder)
+    gets ``open_window(next wake-up)`` at the end of each tick: it writes between ticks, never
+    inside one. ``rx_in_slack``: a SlackReceiver takes frames off the bus and hands them to the
+    node between ticks (the first window opens after the first tick; ``rx_thread=False``: in
+    this thread, for a simulated clock); otherwise the tick drains the bus itself first. A spin
+    (``spin_us``) needs a clock that moves while it is read."""
     period = int(round(period_s * NS))
-    clock = time.monotonic_ns
+    now_ns, sleep_to = clock.now_ns, clock.sleep_until_ns
     recv = bus.recv
     receive = node.receive
     spin = spin_us * 1000
-    rx = SlackReceiver(bus, receive, on_error=getattr(node, "receive_failed", None)) if rx_in_slack else None
+    rx = SlackReceiver(bus, receive, on_error=getattr(node, "receive_failed", None), clock=clock,
+                       thread=rx_thread) if rx_in_slack else None
     collector = LoopGC().start()        # no collection can start inside a tick
-    start = clock()
+    start = now_ns()
     next_deadline = start + period
     end = start + int(duration_s * NS) if duration_s else None
     overruns = 0
@@ -353,12 +345,12 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     try:
         while True:
             if spin:
-                sleep_until(next_deadline - spin)
-                while clock() < next_deadline:
+                sleep_to(next_deadline - spin)
+                while now_ns() < next_deadline:
                     pass
             else:
-                sleep_until(next_deadline)
-            wake = clock()
+                sleep_to(next_deadline)
+            wake = now_ns()
             late = wake - next_deadline
             if late > lateness_max:
                 lateness_max = late
@@ -375,7 +367,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                     receive(msg, now)
                     msg = recv(0.0)
                 node.tick(now)
-            done = clock()
+            done = now_ns()
             node.record(now, late / NS, (done - wake) / NS)
             next_deadline += period
             if done > next_deadline:    # overrun: skip to the next deadline in the future
@@ -410,26 +402,29 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
 
 def run_lockstep(node, bus, period_s: float, timeout_s: float = 2.0, should_stop=lambda: False,
                  exit_on_stop: bool = False, start_timeout_s: float = 120.0, poll_s: float = 0.0,
-                 writer=None) -> dict:
-    """One tick per Sync frame; ends after ``timeout_s`` without a Sync (the simulator ended),
-    whatever other traffic there is; the first Sync may take ``start_timeout_s``. A Sync for a
-    tick already computed (the simulator repeats Sync 0 until someone answers, and a slow first
-    tick can still be busy when the repeat arrives) is counted, not run: a second step of the
-    same tick would integrate the dynamic extension twice. ``poll_s``: see :func:`recv_polling`.
-    ``writer`` (a Recorder with ``inline=True``) is written by this loop while it waits for the
-    simulator (:func:`recv_writing`); no collection runs inside a tick (:class:`LoopGC`)."""
+                 writer=None, clock=MONOTONIC) -> dict:
+    """One tick per Sync frame; ends after ``timeout_s`` of ``clock`` without a Sync (the
+    simulator ended), whatever other traffic there is; the first Sync may take
+    ``start_timeout_s``. A Sync for a tick already computed (the simulator repeats Sync 0 until
+    someone answers, and a slow first tick can still be busy when the repeat arrives) is
+    counted, not run: a second step of the same tick would integrate the dynamic extension
+    twice. ``poll_s``: see :func:`recv_polling`. ``writer`` (a Recorder with ``inline=True``) is
+    written by this loop while it waits for the simulator (:func:`recv_writing`); no collection
+    runs inside a tick (:class:`LoopGC`). The round trips are timed on ``clock`` too; only the
+    time from a frame's arrival is wall time (the kernel stamps frames with it)."""
     with LoopGC() as collector:
         return _lockstep(node, bus.recv, period_s, timeout_s, should_stop, exit_on_stop, start_timeout_s, poll_s,
-                         writer, collector)
+                         writer, collector, clock)
 
 
 def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_timeout_s, poll_s, writer,
-              collector) -> dict:
+              collector, clock) -> dict:
+    now_ns = clock.now_ns
     ticks = 0
     last_k = -1
     sync_repeats = 0
     stop_seen = False
-    last_sync = time.monotonic()
+    last_sync = now_ns()
     wait = start_timeout_s
     # us per tick: from taking the frame that completed the estimate in use off the bus, and from
     # the Sync's, to the last command frame sent
@@ -438,7 +433,7 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     # and from that frame's arrival: the kernel's receive timestamp (SO_TIMESTAMPNS, wall clock)
     # to the wall clock after the last send; it includes the time the frame waited in the socket
     from_arrival = array.array("d", bytes(8 * 200_000))
-    clock, wall = time.perf_counter_ns, time.time
+    wall = time.time
     t_est = t_est_arrival = None
     n_rt = 0
     validator = node.validator
@@ -447,8 +442,8 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     writing, answer_from = writer, validator.accepted
     while True:
         msg = recv_writing(recv, wait, poll_s, writing)
-        t_rx = clock()
-        if msg is None or time.monotonic() - last_sync > wait:
+        t_rx = now_ns()
+        if msg is None or t_rx - last_sync > wait * NS:
             break
         if should_stop() and ticks == 0:
             break
@@ -465,15 +460,15 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
             sync_repeats += 1
             continue
         last_k = k
-        last_sync = time.monotonic()
+        last_sync = now_ns()
         wait = timeout_s
         now = k * period_s
         if not stop_seen and should_stop():
             node.request_stop()
             stop_seen = True
-        t0 = clock()
+        t0 = now_ns()
         node.tick(now, sync_tick=k)
-        t1 = clock()
+        t1 = now_ns()
         w1 = wall()
         node.record(now, None, (t1 - t0) / NS)
         collector.idle(ticks)           # the simulator steps now

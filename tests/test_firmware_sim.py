@@ -22,10 +22,11 @@ import pytest
 from mcap.reader import make_reader
 
 from conftest import ROOT, SCENARIOS, free_udp_port, unique_group
-from firmware_sim.node import FirmwareNode, MonotonicPacer, run_lockstep, run_realtime, wait_answer
+from firmware_sim.node import FirmwareNode, run_lockstep, run_realtime, wait_answer
 from rtctl.can.bus import BusConfig, CanNode, make_node
 from rtctl.can.codec import (Codec, ControllerState, DriveFault, DriveStatus, EStopSource, EstimateAssembler,
                              FaultCode)
+from rtctl.clock import MONOTONIC, NS, ManualClock
 from rtctl.config import Event, load_scenario
 from rtctl.controller import TrackingController
 from rtctl.recorder import Recorder
@@ -449,7 +450,50 @@ def test_realtime_on_an_explicit_clock(rig):
     assert WATCHDOG - T < trip["t_zero_torque"] - trip["t_last_command"] <= WATCHDOG + 1e-9
 
 
+class ControllerInTheSlack(ManualClock):
+    """A simulated clock on which the test's controller runs while the simulator sleeps to its
+    next deadline: it answers each estimate set with the next tick, until ``quiet_after``
+    answers; one wake-up (``late_at``: the deadline's index) comes ``late_ns`` late."""
+
+    def __init__(self, rig, start_ns, quiet_after, late_at=None, late_ns=0):
+        super().__init__(start_ns)
+        self.rig, self.quiet_after, self.late_at, self.late_ns = rig, quiet_after, late_at, late_ns
+        self.sent = []          # clock time (s) of each answer
+        self.wakes = 0
+
+    def sleep_until_ns(self, t_ns):
+        for name, _ in self.rig.drain():
+            if name == "EstimateTime" and len(self.sent) < self.quiet_after:
+                self.rig.answer(len(self.sent))
+                self.sent.append(self.now_ns() / NS)
+        late = self.late_ns if self.wakes == self.late_at else 0
+        self.wakes += 1
+        super().sleep_until_ns(t_ns + late)
+
+
+def test_realtime_loop_paces_skips_and_trips_the_watchdog_on_an_explicit_clock(rig):
+    """run_realtime on a simulated clock, the controller answering between the simulator's
+    ticks: 300 deadlines of 2 ms for 0.6 s; after a wake-up 7 ms late the two deadlines it
+    passed are skipped and the newest runs at once; the watchdog trips 50 ms after the
+    controller went quiet."""
+    r = rig(scenario(overrides=["duration_s=0.6"]), mode="realtime")
+    clk = ControllerInTheSlack(r, 1000 * NS, quiet_after=100, late_at=150, late_ns=7_000_000)
+    ended = run_realtime(r.node, clk, start_timeout=TIMEOUT)
+    assert ended == "complete" and len(clk.sent) == 100
+    assert r.node.overruns == 2 and r.node.max_lateness_s == pytest.approx(0.007)
+    # the plant starts with the first set (answered after tick 0, applied at tick 1) and runs 0.6 s
+    assert r.node.ticks + r.node.overruns == 300 and r.node.bus_offset == pytest.approx(1000 + T)
+    assert clk.now_ns() == pytest.approx((1000 + T + 0.6 - T) * NS, abs=1000)
+    last = r.node.trips[-1]                                     # the trip after going quiet
+    # the last answer, sent in the slack after a tick, is taken at the next deadline
+    assert last["t_last_command"] + r.node.bus_offset == pytest.approx(clk.sent[-1] + T, abs=1e-9)
+    assert WATCHDOG - T < last["t_zero_torque"] - last["t_last_command"] <= WATCHDOG + 1e-9
+    assert r.node.plant.applied == [0.0] * 4
+
+
+@pytest.mark.realtime
 def test_realtime_loop_paces_and_trips_the_watchdog(rig):
+    """The real-time tier: CLOCK_MONOTONIC, the controller in a thread."""
     r = rig(scenario(overrides=["duration_s=0.6"]), mode="realtime")
     quiet_after = 100
     sent = []
@@ -467,7 +511,7 @@ def test_realtime_loop_paces_and_trips_the_watchdog(rig):
     th.start()
     t_start = time.monotonic()
     try:
-        ended = run_realtime(r.node, MonotonicPacer(), start_timeout=TIMEOUT)
+        ended = run_realtime(r.node, MONOTONIC, start_timeout=TIMEOUT)
     finally:
         stop.set()
         th.join(TIMEOUT)
