@@ -42,8 +42,8 @@ __all__ = ["ChunkedWriter"]
 # opcode, record length, channel id, sequence, log time, publish time; then the data
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follows its 9-byte prefix
-# ``sliced``: bytes compressed by one step of work(), a zstd block each: ~17 us at level 1 on
-# these machines, 279 us a 128 kB chunk in 16 steps against 196 us at once (a one-off measurement)
+# ``sliced``: bytes compressed by one step of work(), a zstd block each: small enough for a
+# step to fit in a lock-step wait, large enough that the blocks cost little compression
 COMPRESS_PIECE = 8 << 10
 
 

@@ -11,43 +11,41 @@ Why it is built this way:
   writer writes the header, metadata and attachments first, so they survive a crash too.
   ``close`` writes the summary and indexes; ``tools.rtctl_log.reader`` recovers files without.
 * Timestamps are the caller's: ``log_time == publish_time`` is the ``log_time_ns`` given to
-  ``put`` (PlotJuggler and Foxglove read one or the other). The recorder reads a monotonic clock
-  only to pace its flushes.
-* JSON: ``orjson`` when installed (about 10x faster to encode than the stdlib, which keeps the
-  writer's share of the GIL small), else the stdlib C encoder. Non-finite floats become null
-  (JSON has no NaN); the rtctl schemas allow null for every float.
-* The writer shares the GIL with the tick: it works in batches of at most 64 records
-  (about 0.1-0.4 ms) and sleeps in between, builds no per-message indexes (pure Python, ~1 ms a
-  chunk) and compresses with the GIL released.
+  ``put`` (PlotJuggler and Foxglove read one or the other). The recorder reads its clock
+  (``clock``, rtctl.clock; CLOCK_MONOTONIC unless a test passes a simulated one) only to pace
+  its flushes, its windows and ``write_for``'s slices.
+* JSON: ``orjson`` when installed (several times faster to encode than the stdlib, which keeps
+  the writer's share of the GIL small), else the stdlib C encoder. Non-finite floats become
+  null (JSON has no NaN); the rtctl schemas allow null for every float.
+* The writer shares the GIL with the tick: it works in batches of at most 64 records and
+  sleeps in between, builds no per-message indexes (pure Python, and per chunk) and compresses
+  with the GIL released.
 * Slack-time writing: a fixed-rate loop calls ``open_window(wake_ns)`` after each tick: the
   writer may work until ``guard_us`` before the loop's next wake-up. From the first call the
   writer works only inside such a window, hands the GIL on every few records
   (``time.sleep(0)``) so that a tick waiting for it gets it at once, and outside a window waits
-  on an event, not on the GIL. Without this the writer woke during a tick, took the GIL
-  whenever the tick made a syscall (each CAN frame is one) and kept it for its whole batch:
-  most of the tick's p99 compute time and wake lateness at 1 kHz. If no window opens for
-  ``idle_s`` (50 ms: the loop ended or stalled) the writer writes a batch anyway, so nothing
-  piles up.
+  on an event, not on the GIL. A writer that woke during a tick would take the GIL whenever the
+  tick made a syscall (each CAN frame is one) and keep it for its whole batch, in the tick's
+  compute time and wake lateness. If no window opens for ``idle_s`` (the loop ended or stalled)
+  the writer writes a batch anyway, so nothing piles up.
 * Lock-step (``rtctl run --sync``, ``firmware-sim --mode lockstep``): ``inline=True``, no
   writer thread. Each side waits for the other once per tick; in that time the loop itself
-  writes its queue in 20 us slices between looks at the bus (``write_for``,
-  ``rtctl.loop.recv_writing``), and compresses closed chunks there too, in 8 kB pieces
-  (``ChunkedWriter(sliced=True)``; a chunk worker thread woke on the other process's core and
-  stalled it ~0.5 ms a chunk). A writer thread paced by windows cost more than the writing: its
-  wake-ups, GIL hand-offs and sleeps took 50-140 us of CPU a tick for ~15 us of writing, and
-  each of the loop's syscalls let it take the GIL (lock-step 1 kHz with both records: 2.7-3.5x
-  real time, round trip p99 210-550 us with patched variants, one-off; inline now 4.4-4.8x and
-  112-147 us, ``tools/bench_hil.py``, README).
-* Messages go to ``rtctl.mcapwriter.ChunkedWriter``: python-mcap's ``Writer.add_message``
-  takes 2.9 us a message, ours 0.5 (``tools/bench_recorder.py`` [5]; the file layout is the same).
+  writes its queue in short slices between looks at the bus (``write_for``,
+  ``rtctl.loop.recv_writing``), and compresses closed chunks there too, in pieces
+  (``ChunkedWriter(sliced=True)``): a chunk worker thread would wake on the other process's
+  core and stall it, and a writer thread paced by windows would cost more in wake-ups, GIL
+  hand-offs and sleeps than the writing itself, and take the GIL at each of the loop's
+  syscalls.
+* Messages go to ``rtctl.mcapwriter.ChunkedWriter``: one ``struct.pack`` a message where
+  python-mcap's ``Writer.add_message`` builds records field by field (the file layout is the
+  same; ``tools/bench_recorder.py`` compares them).
 * Chunks: the open chunk is one bytearray, and zstandard and crc32 release the GIL while they
   work, so closing a chunk holds it only to build the chunk record around the compressed bytes
-  (6 us for a 96 kB chunk of CAN records, a one-off measurement; python-mcap's join, CRC and copies held it
-  ~0.13 us a record, 330 us for the 2,500 records of 0.25 s at 1 kHz). And every chunk costs
-  ~0.55 kB of memory until the file is closed (its index, kept for the summary): 32 kB chunks made a 500 Hz run grow 1 MB/min. A
-  real-time writer uses 128 kB chunks (``REALTIME_CHUNK``: ~250 kB/min at 500 Hz), and closes
-  a chunk (when full or on time) itself, only at a window's start or with ``flush_reserve_us``
-  of the window left; the ChunkedWriter's own size limit, twice that, is a backstop.
+  (python-mcap's join, CRC and copies hold it per record). And every chunk costs about half a
+  kB of memory until the file is closed (its index, kept for the summary), so a real-time
+  writer uses large chunks (``REALTIME_CHUNK``, 128 kB) and closes a chunk (when full or on
+  time) itself, only at a window's start or with ``flush_reserve_us`` of the window left; the
+  ChunkedWriter's own size limit, twice that, is a backstop.
 
 Usage (the tick hands over a flat tuple; ``encode_tick`` builds the dict in the writer)::
 
@@ -73,6 +71,7 @@ import time
 from typing import Any, Callable, Iterable
 
 from rtctl import schemas
+from rtctl.clock import MONOTONIC
 from rtctl.mcapwriter import ChunkedWriter
 
 try:  # optional fast path, see module docstring
@@ -165,8 +164,10 @@ class Recorder:
                  attachments: Iterable[tuple[str, str, bytes]] = (), queue_size: int = 65536,
                  flush_interval_s: float = 0.25, threaded: bool = True, t0_ns: int | None = None,
                  stats_interval_s: float = 1.0, chunk_size: int = 4 << 20, guard_us: float = 200.0,
-                 idle_s: float = 0.05, flush_reserve_us: float = 300.0, inline: bool = False):
+                 idle_s: float = 0.05, flush_reserve_us: float = 300.0, inline: bool = False,
+                 clock=MONOTONIC):
         self.path = str(path)
+        self._clock = clock                 # paces flushes, windows and write_for's slices
         self._file = open(self.path, "wb")
         # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
         # GIL that the tick needs; chunk indexes (time ranges) remain, readers scan chunks.
@@ -196,14 +197,14 @@ class Recorder:
         self._t_last = 0
         self._stats_every = int(stats_interval_s * 1e9)
         self._next_stats: int | None = None
-        self._flush_every = float(flush_interval_s)
-        self._next_flush = time.monotonic() + self._flush_every
+        self._flush_every = int(float(flush_interval_s) * 1e9)
+        self._next_flush = clock.now_ns() + self._flush_every
         self._closed = False
         self._stats_ch = self.register("/rtctl/stats")
         self._queued = threaded or inline   # put queues; False: encode and write at once
         self._thread: threading.Thread | None = None    # the writer thread, if any
         self._window = threading.Event()    # set: a window to write in is open
-        self._window_end = None             # None: not paced by a loop; else CLOCK_MONOTONIC ns
+        self._window_end = None             # None: not paced by a loop; else ns on the clock
         self._gate = threading.Lock()       # a window is not closed by the writer after a new one opened
         self._guard = int(guard_us * 1000)
         self._idle = float(idle_s)          # no window for this long: write anyway
@@ -269,7 +270,7 @@ class Recorder:
         loop for this: a writer thread's wake-ups, GIL hand-offs and sleeps cost the lock-step
         HIL more CPU than the writing itself, and a chunk worker took the other process's core
         (README, lock-step speed)."""
-        q, w, clock = self._q, self._w, time.perf_counter_ns
+        q, w, clock = self._q, self._w, self._clock.now_ns
         end = clock() + budget_ns
         with self._lock:
             if q:
@@ -293,7 +294,7 @@ class Recorder:
         """A chunk could not be written (disk full): counted, its records lost, writing goes on."""
         self.write_errors += 1
         self.last_error = f"{type(e).__name__}: {e}"
-        self._next_flush = time.monotonic() + self._flush_every
+        self._next_flush = self._clock.now_ns() + self._flush_every
 
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
@@ -321,11 +322,6 @@ class Recorder:
             if self._flush_due():
                 self._flush()
         return ok
-
-    @property
-    def guard_ns(self) -> int:
-        """A window ends this long before the wake-up given to ``open_window``."""
-        return self._guard
 
     @property
     def backlog(self) -> int:
@@ -391,14 +387,14 @@ class Recorder:
     def _flush(self) -> None:
         self._w.flush()  # closes the chunk in progress; it is written and the file flushed to the OS
         # now, or (inline) once write_for has compressed it
-        self._next_flush = time.monotonic() + self._flush_every
+        self._next_flush = self._clock.now_ns() + self._flush_every
 
     def _flush_due(self) -> bool:
-        return self._w.chunk_bytes >= self._chunk_target or time.monotonic() >= self._next_flush
+        return self._w.chunk_bytes >= self._chunk_target or self._clock.now_ns() >= self._next_flush
 
     def open_window(self, wake_ns: int) -> None:
-        """The tick is done: the writer may work until ``guard_us`` before ``wake_ns``
-        (CLOCK_MONOTONIC). The first call turns on window pacing for good."""
+        """The tick is done: the writer may work until ``guard_us`` before ``wake_ns`` (on the
+        recorder's clock). The first call turns on window pacing for good."""
         with self._gate:
             self._window_end = wake_ns - self._guard
             self._window.set()
@@ -408,7 +404,7 @@ class Recorder:
         briefly when idle (or wait for the loop's next window), flush on time. Survives I/O errors
         (counted, records lost)."""
         q, popleft, write = self._q, self._q.popleft, self._write
-        window, clock, sleep = self._window, time.monotonic_ns, time.sleep
+        window, clock, sleep = self._window, self._clock.now_ns, time.sleep
         batch = 64
         while True:
             end = self._window_end

@@ -34,13 +34,14 @@ def tick_tuple(k: int, **over) -> tuple:
     return tuple(d[k] for k in R.TICK_TUPLE)
 
 
-def write_all_channels(path, threaded=True):
-    """One record or more on every contract topic."""
+def write_all_channels(path, threaded=True, n=1200):
+    """One record or more on every contract topic; ``n`` ms of 1 kHz ticks (every shape of
+    record from 40 on)."""
     rec = Recorder(path, metadata={"rtctl": {"source": "sim", "rate_hz": 1000, "robot_a": 0.37}},
                    attachments=[R.terrain_attachment(mu=0.5, f_r=0.02)], threaded=threaded)
     ch = {t: rec.register(t) for t in R.TOPIC_SCHEMAS if t != "/rtctl/stats"}
     tick = rec.register("/rtctl/tick", encode=R.encode_tick)   # a second channel, same schema
-    for k in range(1200):
+    for k in range(n):
         t = k * 1_000_000
         rec.put(tick, t, tick_tuple(k, **({"wake_lateness_s": None, "compute_s": None} if k % 2 else {})))
         if k % 20 == 0:
@@ -60,7 +61,7 @@ def write_all_channels(path, threaded=True):
 
 def test_every_message_validates_against_its_schema(tmp_path):
     p = tmp_path / "all.mcap"
-    write_all_channels(p)
+    write_all_channels(p, n=40)     # each kind of record twice (validating 1,200 of each adds nothing)
     seen = {}
     with open(p, "rb") as f:
         r = make_reader(f)
@@ -183,23 +184,62 @@ def test_full_queue_drops_and_counts_and_put_never_blocks(tmp_path):
 
 def test_paced_writer_writes_only_in_the_loops_slack_windows(tmp_path):
     """Once paced by open_window(), the writer writes only inside a window; records wait in the
-    queue meanwhile."""
+    queue meanwhile. On a simulated clock: a window is open or closed by the clock alone, and
+    each step waits for the writer thread to have seen the window (it clears the event once a
+    window is over); those waits' bounds only end a failing test."""
+    from rtctl.clock import ManualClock
+    clk = ManualClock(50 * 10**9)
     p = tmp_path / "paced.mcap"
-    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, idle_s=30.0)
+    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, idle_s=30.0, clock=clk)
     ch = rec.register("/can/rx", encode=R.encode_can)
-    rec.open_window(time.monotonic_ns())          # a window that closed already
-    time.sleep(0.05)                               # the writer is now waiting for the next one
+
+    def writer_done_with_the_window():
+        deadline = time.monotonic() + 10
+        while rec._window.is_set():
+            assert time.monotonic() < deadline, "the writer never finished its window"
+            time.sleep(0.001)
+    rec.open_window(clk.now_ns())                  # a window that closed already (its guard)
+    writer_done_with_the_window()                  # the writer is now paced
     for k in range(20):
         rec.put(ch, k, (k / 1000, 1, False, b"\x01"))
-    time.sleep(0.3)
-    assert len(rec._q) == 20                       # nothing written outside a window
-    rec.open_window(time.monotonic_ns() + 10 * 10**9)
+    rec.open_window(clk.now_ns())                  # another closed one, with 20 records queued
+    writer_done_with_the_window()
+    assert rec.backlog == 20                       # nothing written outside a window
+    rec.open_window(clk.now_ns() + 10**9)          # 1 s to write in
     deadline = time.monotonic() + 10
-    while rec._q and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert not rec._q
+    while rec.backlog:
+        assert time.monotonic() < deadline
+        time.sleep(0.001)
+    clk.advance(10**9)                             # the window is over: the writer lets it go
+    writer_done_with_the_window()
+    for k in range(20, 25):
+        rec.put(ch, k, (k / 1000, 1, False, b"\x01"))
+    rec.open_window(clk.now_ns())
+    writer_done_with_the_window()
+    assert rec.backlog == 5                        # again: nothing outside a window
     rec.close()
-    assert summarize(str(p))["can"]["rx"] == 20
+    assert summarize(str(p))["can"]["rx"] == 25
+
+
+def test_flushes_are_paced_by_the_clock_so_a_crash_loses_at_most_one_interval(tmp_path):
+    """On a simulated clock: 1 s of 1 kHz ticks, flushed every 0.25 s of the clock. What is on
+    disk (flushed to the OS: what a SIGKILL leaves) is every tick up to the last flush, without
+    gaps, and recovers as a truncated file; the rest is at most one interval."""
+    from rtctl.clock import ManualClock
+    clk = ManualClock(7 * 10**9)
+    p = tmp_path / "paced.mcap"
+    rec = Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=False, flush_interval_s=0.25, clock=clk)
+    ch = rec.register("/rtctl/tick", encode=R.encode_tick)
+    for k in range(1000):
+        clk.set(7 * 10**9 + k * 1_000_000)
+        rec.put(ch, k * 1_000_000, tick_tuple(k))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(p.read_bytes())                # the file as the OS has it now
+    rec.close()
+    log = open_log(cut)
+    ks = [loads(d)["tick"] for _, _, d in log.messages(["/rtctl/tick"])]
+    assert log.truncated and ks == list(range(751))   # flushed at 0.25, 0.5 and 0.75 s of the clock
+    assert summarize(str(p))["ticks"] == 1000      # and close() wrote the rest
 
 
 def test_bad_records_do_not_kill_the_writer(tmp_path):
@@ -280,6 +320,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
+@pytest.mark.realtime
 def test_sigkill_loses_at_most_half_a_second(tmp_path):
     path = tmp_path / "killed.mcap"
     child = subprocess.Popen([PY, "-c", CHILD.format(path=str(path), testdir=os.path.dirname(__file__))],
@@ -338,8 +379,7 @@ def test_inline_recorder_writes_only_when_the_loop_lets_it(tmp_path):
     ch = rec.register("/can/rx", encode=R.encode_can)
     for i in range(2000):
         rec.put(ch, i, (i / 1000, 1, False, b"\x01"))
-    time.sleep(0.1)
-    assert rec.backlog == 2000                         # nothing written until the loop says so
+    assert rec.backlog == 2000                         # nothing written until the loop says so (no thread)
     assert rec.write_for(0) is True and rec.backlog == 1999    # a zero budget: one entry
     while rec.write_for(1_000_000):                    # 1 ms slices
         pass
