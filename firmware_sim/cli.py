@@ -40,11 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from rtctl.can.bus import BusConfigError, make_node, scenario_bus_config
+    from rtctl.can.bus import BusConfigError, scenario_bus_config
     from rtctl.can.codec import Codec
     from rtctl.config import load_scenario
     from rtctl.configio import ConfigError
     from rtctl.loop import poll_budget_s
+    from rtctl.transport import open_transport
 
     from .node import FirmwareNode, run_lockstep, run_realtime
 
@@ -60,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     for w in scenario.warnings:
         print(f"firmware-sim: warning: {w}", file=sys.stderr)
     try:
-        can_node = make_node(cfg, Codec.from_dbc())
+        can_node = open_transport(cfg, Codec.from_dbc())
     except Exception as exc:  # python-can raises several types (CanError, OSError, ValueError, ImportError)
         return fail(f"cannot open bus {cfg.interface} {cfg.channel}: {exc}")
     stopping = []

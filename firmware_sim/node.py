@@ -27,24 +27,20 @@ Nothing in :class:`FirmwareNode` reads a clock: every method takes the time as a
 :func:`run_realtime` (on a clock passed in, rtctl.clock) and :func:`wait_answer` (the lock-step
 wait's deadline) are the only clock readers, so tests drive the node with an explicit clock.
 
-Drives, as the DBC says: a complete TorqueCmd1..4 set with a Tick newer than the last accepted
-one is applied from the next plant step on and feeds the watchdog; Enable=0 motors get zero
-torque (the watchdog is still fed). Repeated or replayed frames are rejected by the alive
-counter (FrameValidator), stale sets by their Tick, so neither can feed the watchdog. No fresh
-set for ``firmware.watchdog_s``: all four torques zero, DriveStatus.Watchdog=1; a fresh set
-clears it again. An EStop frame latches zero torque until the simulator restarts. Until the
-first set with Enable=1 the plant is held at its initial state (drives not yet enabled).
+The drives (:mod:`firmware_sim.drives`): a complete, newer TorqueCmd1..4 set is applied from the
+next plant step on and feeds the watchdog; repeated or replayed frames are rejected by the alive
+counter, stale sets by their Tick, so neither can feed it. Until the first set with Enable=1
+the plant is held at its initial state (drives not yet enabled).
 """
 from __future__ import annotations
 
 import math
-import random
 import time
 from typing import Callable
 
 import can
 
-from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveFault, DriveStatus, EStopSource, Estimate,
+from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveStatus, EStopSource, Estimate,
                              FaultCode, GpsFixType, TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
@@ -55,7 +51,9 @@ from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as
 from rtctl.terrain import make_terrain
 from rtctl.trajectory import make_trajectory
 
+from .drives import Drives
 from .events import EventSchedule, PatchedTerrain, describe
+from .faults import FaultyBus
 from .plant import make_plant
 from .sensors import EstimateStream, RawSensors
 
@@ -65,7 +63,10 @@ def _ns(t: float) -> int:
 
 
 class FirmwareNode:
-    """Drives + estimator + plant of one scenario on one CAN node (``rtctl.can.bus.CanNode``).
+    """Drives + estimator + plant of one scenario on one bus (an ``rtctl.transport.Transport``:
+    the receive policy, validation and torque-set assembly every node shares). The drive
+    firmware is :class:`firmware_sim.drives.Drives` (pure), the scripted bus faults wrap the
+    transport (:class:`firmware_sim.faults.FaultyBus`).
 
     Per tick, lock-step: :meth:`lockstep_begin` (events, estimates, DriveStatus, Sync), the
     caller waits for the answer (:func:`wait_answer` feeds :meth:`receive`), then
@@ -73,13 +74,15 @@ class FirmwareNode:
     whole tick at a deadline. :meth:`summary` gives the numbers of the run.
     """
 
-    def __init__(self, scenario: Scenario, can_node, mode: str = "lockstep"):
+    def __init__(self, scenario: Scenario, transport, mode: str = "lockstep"):
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode must be 'lockstep' or 'realtime', got {mode!r}")
-        self.sc, self.mode, self.node = scenario, mode, can_node
-        self.codec, self.tx, self.validator = can_node.codec, can_node.tx, can_node.validator
-        # only an advancing Tick: a sender stuck on an old set must not feed the watchdog
-        self.assembler = TorqueAssembler(self.codec, resync=None)
+        self.sc, self.mode, self.io = scenario, mode, transport
+        self.codec, self.tx, self.validator = transport.codec, transport.tx, transport.validator
+        if transport.assembler is None:
+            # only an advancing Tick: a sender stuck on an old set must not feed the watchdog
+            transport.assembler = TorqueAssembler(self.codec, resync=None)
+        self.assembler = transport.assembler
         self.T = scenario.controller.period
         self.limits = lim = self.codec.limits
         if self.T > lim.sync_period_max:
@@ -98,20 +101,14 @@ class FirmwareNode:
         self.sensor_seq = 0
         self.gps_hacc = min(lim.hacc_max, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
-        self.rng = random.Random(f"corrupt-{scenario.sensors.seed}")   # which frames get a flipped bit
         self.limit = self.plant.limit   # the drives' own limit (plant.robot's, where it differs)
         self.d0 = scenario.controller.d0
         self.watchdog_s = scenario.firmware.watchdog_s
         self.status_every = max(1, round(scenario.controller.rate_hz / scenario.firmware.drive_status_hz))
         ids = self.codec.frame_id
         self.torque_ids = frozenset(ids(n) for n in TORQUE_MESSAGES)
-        # drives
-        self.cmd = (0.0, 0.0, 0.0, 0.0)
-        self.enable = (0, 0, 0, 0)
-        self.enabled = False         # a set with Enable=1 has arrived: the plant runs
-        self.t_last_cmd: float | None = None   # bus time of the last fresh set
-        self.watchdog = False
-        self.estop = False
+        self.bus = FaultyBus(transport, scenario.sensors.seed, self.torque_ids)
+        self.drives = Drives(self.limit, self.watchdog_s, lim.tick_echo_modulo)
         self.trips: list[dict] = []
         self.last_torque_frames: dict[int, bytes] = {}   # replay source: last accepted bytes per ID
         self.torque_frames = 0          # valid torque frames accepted
@@ -124,17 +121,13 @@ class FirmwareNode:
         self.bus_offset = 0.0
         self.ticks = 0
         self.k = 0
-        # event effects
-        self.dropping = self.stuck = False
-        self.corrupt_fraction = 0.0
         self.events_log: list[dict] = []
         # counters
         self.seq = 0
         self.last_estimate: Estimate | None = None
         self.estimate_sets = 0
-        self.frames_rx = self.frames_tx = self.discarded = self.foreign = 0
-        self.corrupted = self.replayed = self.tx_errors = self.encode_errors = 0
-        self.sets_applied = 0
+        self.frames_rx = self.frames_tx = 0
+        self.replayed = self.tx_errors = self.encode_errors = 0
         self.overruns = self.lockstep_timeouts = 0
         self.max_lateness_s = 0.0
         # tracking numbers, as rtctl.sim
@@ -165,27 +158,21 @@ class FirmwareNode:
     # ------------------------------------------------------------------ receive path
     def receive(self, msg: can.Message, now: float) -> None:
         """One frame from the bus, received at bus time ``now``. Never raises."""
+        if not self.io.admit(msg):      # our own echo, or a second sender of our IDs
+            return
         fid, data = msg.arbitration_id, msg.data
-        echo = self.node.echo
-        if echo is not None:
-            if echo.is_echo(fid, data):
-                return
-            if echo.own_id(fid):     # someone else sends one of our IDs: a wiring/config fault
-                self.foreign += 1
-                return
         self.frames_rx += 1
         if self.rec is not None:
             self.rec.put(self.ch_rx, _ns(now), (now, fid, msg.is_extended_id, bytes(data)))
-        if self.dropping or (self.stuck and fid in self.torque_ids):
+        if self.bus.swallows(fid):
             # bus_drop: nothing reaches the drives; replay: the stuck gateway swallows the
             # controller's torque frames. The lock-step handshake still sees the answer.
-            self.discarded += 1
             if not msg.is_extended_id:
                 r = self.codec.decode(fid, data)
                 if r.__class__ is tuple and r[0] in ("TorqueCmd4", "CtrlStatus"):
                     self._answer(r[2][1] if r[0] == "TorqueCmd4" else r[2][2])
             return
-        r = self.validator.check_message(msg)
+        r = self.io.check(msg)
         if r is None:
             self._rejected(now, fid, msg.is_extended_id, data, self.validator.last_reason)
             return
@@ -199,7 +186,7 @@ class FirmwareNode:
         if fid in self.torque_ids:
             self.torque_frames += 1
             self.last_torque_frames[fid] = bytes(data)
-            s = self.assembler.feed(name, values)
+            s = self.io.feed(name, values)
             if s is not None:
                 self._command(s, now)
         elif name == "CtrlStatus":
@@ -215,45 +202,30 @@ class FirmwareNode:
 
     def _command(self, s, now: float) -> None:
         """A complete, validated set with a newer Tick (the assembler dropped the stale ones)."""
-        self.t_last_cmd = now
-        self.cmd, self.enable = s.torque, s.enable
-        self.sets_applied += 1
+        cleared, enabled = self.drives.command(s, now)
         self._answer(s.tick)
-        if self.watchdog:
-            self.watchdog = False
+        if cleared:
             self.log(now, "INFO", f"drive watchdog cleared by the fresh set of tick {s.tick}")
-        if not self.enabled and any(s.enable) and not self.estop:
-            self.enabled = True
+        if enabled:
             if self.t is None:   # real time: plant time starts here, with the controller's driving
                 self.t = 0.0
                 self.bus_offset = now
             self.log(now, "INFO", f"drives enabled by the set of tick {s.tick}; plant starts at t = {self.t:.3f} s")
 
     def _latch_estop(self, now: float, why: str) -> None:
-        if not self.estop:
-            self.estop = True
+        if self.drives.latch_estop():
             self.log(now, "ERROR", f"e-stop latched: {why}; zero torque until restart")
 
     # ------------------------------------------------------------------ send path
     def _send(self, frames, essential: bool = False) -> bool:
-        """Send (id, bytes) frames; bus_drop and corrupt apply unless ``essential`` (lock-step
-        Sync: the simulation's clock, not robot traffic). Send errors are counted, not raised."""
-        if self.dropping and not essential:
+        """Send (id, bytes) frames through the scripted faults (bus_drop, corrupt) unless
+        ``essential`` (lock-step Sync: the simulation's clock, not robot traffic). Send errors
+        are counted, not raised."""
+        bus = self.bus
+        frames = bus.send_frames(frames, essential)
+        if frames is None:
             return False
-        if self.corrupt_fraction and not essential:
-            out = []
-            for fid, data in frames:
-                if self.rng.random() < self.corrupt_fraction:
-                    b = bytearray(data)
-                    bit = self.rng.randrange(8 * len(b))
-                    b[bit >> 3] ^= 1 << (bit & 7)
-                    data = bytes(b)
-                    self.corrupted += 1
-                out.append((fid, data))
-            frames = out
-        try:
-            self.node.send_frames(frames)
-        except (can.CanError, OSError, ValueError):
+        if bus.error is not None:
             self.tx_errors += 1
             return False
         self.frames_tx += len(frames)
@@ -278,11 +250,15 @@ class FirmwareNode:
             self.estimate_sets += 1
 
     def drive_status(self) -> DriveStatus:
-        ap, lim, run = self.plant.applied, self.limit, self.enabled and not self.watchdog and not self.estop
-        sat = [int(run and bool(e) and abs(c) > lim) for c, e in zip(self.cmd, self.enable)]
-        fault = DriveFault.ESTOP if self.estop else DriveFault.COMMAND_TIMEOUT if self.watchdog else DriveFault.NONE
-        return DriveStatus(*sat, ap[0] + ap[3], ap[1] + ap[2], int(self.watchdog), int(run and any(self.enable)),
-                           int(self.estop), int(fault), (self.assembler.newest or 0) % self.limits.tick_echo_modulo)
+        return self.drives.status(self.plant.applied, self.assembler.newest)
+
+    # the drives' state, as the summary and the tests read it
+    enabled = property(lambda self: self.drives.enabled)
+    estop = property(lambda self: self.drives.estop)
+    watchdog = property(lambda self: self.drives.watchdog)
+    sets_applied = property(lambda self: self.drives.sets_applied)
+    discarded = property(lambda self: self.bus.discarded)
+    corrupted = property(lambda self: self.bus.corrupted)
 
     def _send_status(self) -> None:
         if self.k % self.status_every == 0:
@@ -301,7 +277,7 @@ class FirmwareNode:
         self.t = t
         for what, e in self.schedule.update(t):
             self._event(what, e)
-        if self.stuck:   # the stuck gateway hands the drives the same frames again
+        if self.bus.stuck:   # the stuck gateway hands the drives the same frames again
             for fid, data in self.last_torque_frames.items():
                 self.replayed += 1
                 r = self.validator.check(fid, data)
@@ -351,8 +327,7 @@ class FirmwareNode:
                     rec["t_end"] = self.t
                     break
         act = self.schedule
-        self.dropping, self.stuck = act.any("bus_drop"), act.any("replay")
-        self.corrupt_fraction = max((x.fraction for x in act.of("corrupt")), default=0.0)
+        self.bus.set_active(act)
         self.terrain.patches = act.of("soil_patch")
         gains = [1.0, 1.0, 1.0, 1.0]
         for x in act.of("motor_fail"):
@@ -373,17 +348,13 @@ class FirmwareNode:
     def end_tick(self) -> None:
         """Watchdog at bus time ``self.now``, then one plant step of T with the held torques."""
         now, t = self.now, self.t
-        if (self.enabled and not self.watchdog and not self.estop
-                and now - self.t_last_cmd >= self.watchdog_s - 1e-9):
-            self.watchdog = True
-            trip = {"t_last_command": self.t_last_cmd - self.bus_offset, "t_zero_torque": now - self.bus_offset}
+        drives = self.drives
+        if drives.expire(now):
+            trip = {"t_last_command": drives.t_last_cmd - self.bus_offset, "t_zero_torque": now - self.bus_offset}
             self.trips.append(trip)
             self.log(now, "WARNING", f"drive watchdog: no fresh torque set since t = {trip['t_last_command']:.4f} s; "
                                      f"all torques zero at t = {trip['t_zero_torque']:.4f} s")
-        if self.enabled and not self.watchdog and not self.estop:
-            tq = [c if en else 0.0 for c, en in zip(self.cmd, self.enable)]
-        else:
-            tq = [0.0, 0.0, 0.0, 0.0]
+        tq = drives.torques()
         plant = self.plant
         plant.saturate(tq)   # sets plant.applied for the truth record; step() repeats it
         self._metrics(t, tq)
@@ -437,7 +408,7 @@ class FirmwareNode:
         if self.ticks and target - (self.t + self.T) > 0.5 * self.T:   # deadlines were skipped
             gap = target - (self.t + self.T)
             if self.enabled:
-                held = [0.0] * 4 if (self.watchdog or self.estop) else [c if e else 0.0 for c, e in zip(self.cmd, self.enable)]
+                held = self.drives.torques()
                 self.plant.step(held, gap)
         self._begin(target)
         self.end_tick()
@@ -445,7 +416,7 @@ class FirmwareNode:
 
     def poll(self, now: float, timeout: float = 0.0) -> int:
         """Receive everything queued (the first recv may wait ``timeout``); returns the count."""
-        n, bus = 0, self.node.bus
+        n, bus = 0, self.io.bus
         msg = bus.recv(timeout)
         while msg is not None:
             self.receive(msg, now)
@@ -482,7 +453,7 @@ class FirmwareNode:
             "estop_latched": self.estop, "drives_enabled": self.enabled, "sets_applied": self.sets_applied,
             "frames_rx": self.frames_rx, "frames_tx": self.frames_tx, "rejects": self.rejects(),
             "discarded_rx": self.discarded, "replayed": self.replayed, "corrupted_tx": self.corrupted,
-            "foreign_own_id": self.foreign, "tx_errors": self.tx_errors, "estimate_sets": self.estimate_sets,
+            "foreign_own_id": self.io.foreign_own_id, "tx_errors": self.tx_errors, "estimate_sets": self.estimate_sets,
             "estimates_dropped": self.sensors.dropped, "events": list(self.events_log),
             "controller_state": _enum(ControllerState, self.ctrl_state),
             "controller_fault": _enum(FaultCode, self.ctrl_fault),
@@ -509,7 +480,7 @@ def wait_answer(node: FirmwareNode, k: int, timeout: float, stop: Callable[[], b
     ``inline=True`` is written while we wait (rtctl.loop.recv_writing)."""
     writer = node.rec if node.rec is not None and node.rec.inline else None
     deadline = clock() + timeout
-    recv, now = node.node.bus.recv, node.now
+    recv, now = node.io.bus.recv, node.now
     # write only until the controller's answer to tick k begins (recv_writing): its first torque
     # frame (the CtrlStatus that ends an answer is often still queued when the next wait begins)
     answer_from = node.torque_frames

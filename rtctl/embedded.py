@@ -16,12 +16,12 @@ def run_embedded(scenario, ctl_log=None, sim_log=None) -> tuple[dict, dict]:
     import can
 
     from firmware_sim.node import FirmwareNode, run_lockstep as sim_lockstep
-    from .can.bus import CanNode
     from .can.codec import Codec
     from .flightlog import run_attachments, run_metadata
     from .loop import run_lockstep
     from .node import ControllerNode
     from .recorder import Recorder
+    from .transport import Transport
 
     channel = f"rtctl-embedded-{os.getpid()}-{id(scenario)}"
     scenario = replace(scenario, bus=replace(scenario.bus, interface="virtual", channel=channel))
@@ -30,7 +30,7 @@ def run_embedded(scenario, ctl_log=None, sim_log=None) -> tuple[dict, dict]:
     ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     ctl_rec = Recorder(ctl_log, metadata=run_metadata(scenario, "demo", mode="embedded lock-step"),
                        attachments=run_attachments(scenario)) if ctl_log else None
-    sim = FirmwareNode(scenario, CanNode(sim_bus, codec), mode="lockstep")
+    sim = FirmwareNode(scenario, Transport(sim_bus, codec), mode="lockstep")
     sim_rec = None
     if sim_log:
         sim_rec = Recorder(sim_log, metadata=run_metadata(scenario, "firmware-sim", mode="embedded lock-step"),

@@ -95,7 +95,10 @@ class Transport:
                     echo.sent(fid, data)
                 m = msgs.get(fid)
                 if m is None:
-                    m = msgs[fid] = can.Message(timestamp=self._mark, arbitration_id=fid, is_extended_id=False)
+                    m = msgs[fid] = can.Message(timestamp=self._mark, arbitration_id=fid, data=data,
+                                                is_extended_id=False)
+                elif m.dlc != len(data):
+                    m.dlc = len(data)
                 m.data = data
                 send(m, timeout=timeout)
                 n += 1

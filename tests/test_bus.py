@@ -7,8 +7,8 @@ import uuid
 import can
 import pytest
 
-from rtctl.can.bus import (HOST_LOCAL_GROUP, BusConfig, BusConfigError, CanNode, EchoFilter,
-                           make_bus, make_node)
+from rtctl.can.bus import HOST_LOCAL_GROUP, BusConfig, BusConfigError, EchoFilter, make_bus
+from rtctl.transport import Transport, open_transport
 from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, TorqueAssembler
 
 from conftest import free_udp_port, unique_group
@@ -53,35 +53,21 @@ def test_udp_multicast_refuses_receive_own_messages():
         BusConfig(interface="udp_multicast", channel=HOST_LOCAL_GROUP, receive_own_messages=True)
 
 
-def test_mapping_defaults_udp_channel_to_host_local_group():
-    cfg = BusConfig.from_mapping({"interface": "udp_multicast", "extra": {"port": 43200}})
-    assert cfg.channel == HOST_LOCAL_GROUP and cfg.extra["port"] == 43200
-
-
-def test_yaml_round_trip():
-    cfg = BusConfig.from_yaml("interface: virtual\nchannel: sim0\nbitrate: 500000\nextra:\n  rx_queue_size: 64\n")
-    assert cfg == BusConfig("virtual", "sim0", 500_000, extra={"rx_queue_size": 64})
-    assert BusConfig.from_yaml("") == BusConfig()
-
-
-@pytest.mark.parametrize("text, match", [
-    ("interface: virtual\nbitrat: 5", r"^robot\.bus\.bitrat: unknown key \(value 5\); expected one of interface, channel"),
-    ("bitrate: fast", r"^robot\.bus\.bitrate: got 'fast' \(str\), expected a positive int"),
-    ("bitrate: 0", r"^robot\.bus\.bitrate: got 0 \(int\), expected a positive int"),
-    ("bitrate: true", r"^robot\.bus\.bitrate: got True \(bool\)"),
-    ("receive_own_messages: 1", r"^robot\.bus\.receive_own_messages: got 1 \(int\), expected true or false"),
-    ("channel: 5", r"^robot\.bus\.channel: got 5 \(int\)"),
-    ("interface: ''", r"^robot\.bus\.interface: got ''"),
-    ("extra: [1, 2]", r"^robot\.bus\.extra: got \[1, 2\] \(list\), expected a mapping"),
-    ("extra: {channel: x}", r"^robot\.bus\.extra: keys \['channel'\] are set by BusConfig"),
-    ("interface: udp_multicast\nchannel: 239.1.2.3", r"^robot\.bus\.channel: '239\.1\.2\.3' is not allowed"),
-    ("interface: udp_multicast\nhop_limit: 1", r"^robot\.bus\.hop_limit: got 1"),
-    ("- a\n- b", r"^robot\.bus: got \['a', 'b'\] \(list\), expected a mapping"),
-    ("bitrate: [", r"^robot\.bus: not valid YAML"),
+@pytest.mark.parametrize("kw, match", [
+    ({"bitrate": "fast"}, r"^bus\.bitrate: got 'fast' \(str\), expected a positive int"),
+    ({"bitrate": 0}, r"^bus\.bitrate: got 0 \(int\), expected a positive int"),
+    ({"bitrate": True}, r"^bus\.bitrate: got True \(bool\)"),
+    ({"receive_own_messages": 1}, r"^bus\.receive_own_messages: got 1 \(int\), expected true or false"),
+    ({"channel": 5}, r"^bus\.channel: got 5 \(int\)"),
+    ({"interface": ""}, r"^bus\.interface: got ''"),
+    ({"extra": [1, 2]}, r"^bus\.extra: got \[1, 2\] \(list\), expected a mapping"),
+    ({"extra": {"channel": "x"}}, r"^bus\.extra: keys \['channel'\] are set by BusConfig"),
+    ({"interface": "udp_multicast", "channel": "239.1.2.3"}, r"^bus\.channel: '239\.1\.2\.3' is not allowed"),
+    ({"interface": "udp_multicast", "channel": HOST_LOCAL_GROUP, "hop_limit": 1}, r"^bus\.hop_limit: got 1"),
 ])
-def test_yaml_errors_name_key_path_value_and_expectation(text, match):
+def test_errors_name_key_value_and_expectation(kw, match):
     with pytest.raises(BusConfigError, match=match):
-        BusConfig.from_yaml(text, path="robot.bus")
+        BusConfig(**kw)
 
 
 def test_extra_is_read_only():
@@ -119,7 +105,7 @@ def test_make_bus_ignores_user_can_config(monkeypatch):
 
 def test_virtual_round_trip_tick_and_estimate(codec):
     cfg = BusConfig(interface="virtual", channel=f"rtctl-test-{uuid.uuid4()}")
-    ctrl, fw = make_node(cfg, codec), make_node(cfg, codec)
+    ctrl, fw = open_transport(cfg, codec), open_transport(cfg, codec)
     try:
         assert ctrl.echo is None  # virtual does not echo
         ctrl.send_frames(ctrl.tx.tick_frames(42, (10.0, -20.0, 30.0, -40.0), ControllerState.RUNNING))
@@ -147,7 +133,7 @@ def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
     pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
     cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})
     try:
-        a, b = make_node(cfg, codec), make_node(cfg, codec)
+        a, b = open_transport(cfg, codec), open_transport(cfg, codec)
     except (can.CanInitializationError, OSError) as e:  # no IPv6 multicast on this host
         pytest.skip(f"udp_multicast unavailable: {e}")
     try:
@@ -158,7 +144,7 @@ def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
         assert [n for n, _ in got] == ["TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4", "CtrlStatus"]
         assert [v[2] for _, v in got[:4]] == pytest.approx([1.0, 2.0, 3.0, 4.0])
 
-        b.send("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7))
+        b.send_frames((b.tx.frame("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7)),))
         name, values = a.recv(TIMEOUT)  # a's own five frames never reach it: the kernel dropped them
         assert name == "DriveStatus" and values[-1] == 7
         assert a.echo.mark != b.echo.mark and a.echo.mark and b.echo.mark
@@ -186,13 +172,13 @@ def test_udp_multicast_marks_differ_though_both_processes_seeded_random_alike(co
     try:
         for _ in range(2):
             random.seed(1234)                       # a scenario seed, the same in both
-            nodes.append(make_node(cfg, codec))
+            nodes.append(open_transport(cfg, codec))
     except (can.CanInitializationError, OSError) as e:
         pytest.skip(f"udp_multicast unavailable: {e}")
     try:
         a, b = nodes
         assert a.echo.mark and b.echo.mark and a.echo.mark != b.echo.mark
-        a.send("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0))
+        a.send_frames((a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0)),))
         assert b.recv(TIMEOUT)[0] == "CtrlStatus"   # b drops only its own
     finally:
         for n in nodes:
@@ -203,12 +189,12 @@ def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
     pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
     cfg = BusConfig(interface="udp_multicast", channel=unique_group(), extra={"port": free_udp_port()})
     try:
-        a, b = make_node(cfg, codec), make_node(cfg, codec)
+        a, b = open_transport(cfg, codec), open_transport(cfg, codec)
     except (can.CanInitializationError, OSError) as e:
         pytest.skip(f"udp_multicast unavailable: {e}")
     try:
-        a.send("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0))
-        b.send("CtrlStatus", (ControllerState.FAULT, 3, 9, 0))  # misconfigured: same ID as a
+        a.send_frames((a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0)),))
+        b.send_frames((b.tx.frame("CtrlStatus", (ControllerState.FAULT, 3, 9, 0)),))  # misconfigured: same ID as a
         assert a.recv(0.5) is None
         assert a.echo.echoes == 0 and a.foreign_own_id == 1    # its own echo: dropped by the kernel
     finally:
@@ -219,7 +205,7 @@ def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
 def test_can_node_skips_and_counts_rejects(codec):
     channel = f"rtctl-test-{uuid.uuid4()}"
     raw = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    node = CanNode(can.Bus(interface="virtual", channel=channel, ignore_config=True), codec)
+    node = Transport(can.Bus(interface="virtual", channel=channel, ignore_config=True), codec)
     try:
         fid, data = node.tx.frame("Sync", (5, 0.002))
         for msg in [can.Message(arbitration_id=0x7FF, data=data, is_extended_id=False),

@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 
 from conftest import ROOT, SCENARIOS, free_udp_port, unique_group
 from firmware_sim.node import FirmwareNode, run_lockstep, run_realtime, wait_answer
-from rtctl.can.bus import BusConfig, CanNode, make_node
+from rtctl.can.bus import BusConfig
 from rtctl.can.codec import (Codec, ControllerState, DriveFault, DriveStatus, EStopSource, EstimateAssembler,
                              FaultCode)
 from rtctl.clock import MONOTONIC, NS, ManualClock
@@ -31,6 +31,7 @@ from rtctl.config import Event, load_scenario
 from rtctl.controller import TrackingController
 from rtctl.recorder import Recorder
 from rtctl.trajectory import make_trajectory
+from rtctl.transport import Transport, open_transport
 
 T = 0.002          # the paper controller's 500 Hz
 WATCHDOG = 0.05
@@ -56,10 +57,10 @@ class Rig:
         ch = f"fw-{uuid.uuid4().hex}"
         self.sim_bus = can.Bus(interface="virtual", channel=ch, ignore_config=True)
         self.ctl_bus = can.Bus(interface="virtual", channel=ch, ignore_config=True)
-        self.node = FirmwareNode(sc, CanNode(self.sim_bus, codec), mode=mode)
+        self.node = FirmwareNode(sc, Transport(self.sim_bus, codec), mode=mode)
         if recorder is not None:
             self.node.set_recorder(recorder)
-        self.ctl = CanNode(self.ctl_bus, codec)
+        self.ctl = Transport(self.ctl_bus, codec)
         self.est = EstimateAssembler(codec)
         self.codec = codec
 
@@ -270,7 +271,7 @@ def test_bad_frames_are_rejected_and_counted_never_crash(rig, codec):
 def test_estop_frame_latches_zero_torque(rig):
     r = rig()
     r.tick(0)
-    r.ctl.send("EStop", (int(EStopSource.RTCTL), int(FaultCode.TRACKING_ERROR), 0))
+    r.ctl.send_frames((r.ctl.tx.frame("EStop", (int(EStopSource.RTCTL), int(FaultCode.TRACKING_ERROR), 0)),))
     seen = []
     for k in range(1, 15):
         seen += r.tick(k)                      # fresh sets keep coming: still latched
@@ -588,7 +589,7 @@ class FakeController(threading.Thread):
 
     def __init__(self, codec, group, port, answer_limit=None):
         super().__init__(daemon=True)
-        self.node = make_node(BusConfig(interface="udp_multicast", channel=group, extra={"port": port}), codec)
+        self.node = open_transport(BusConfig(interface="udp_multicast", channel=group, extra={"port": port}), codec)
         self.stop, self.answered, self.limit = threading.Event(), 0, answer_limit
 
     def run(self):

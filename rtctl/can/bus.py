@@ -1,4 +1,4 @@
-"""Bus set-up: a validated :class:`BusConfig`, ``make_bus(cfg)``, and an echo-filtering node.
+"""Bus set-up: a validated :class:`BusConfig`, ``make_bus(cfg)``, and the echo filter.
 
 Transports are opened only through ``can.Bus(..., ignore_config=True)`` so that a
 developer's ``~/.canrc`` or ``CAN_INTERFACE`` cannot redirect the robot or a test.
@@ -9,7 +9,8 @@ developer's ``~/.canrc`` or ``CAN_INTERFACE`` cannot redirect the robot or a tes
 * several processes on one host: ``udp_multicast`` on an interface-local ``ff11:`` IPv6 group
   with ``hop_limit=0``, so that no packet can leave the host. Anything else is refused.
 
-udp_multicast hands a node its own frames back. :class:`EchoFilter` drops them by
+udp_multicast hands a node its own frames back. :class:`EchoFilter` (used by every node through
+:class:`rtctl.transport.Transport`) drops them by
 remembering the (id, data) of recently sent frames: since every frame carries an alive
 counter and a CRC, its bytes are unique per ID within the 15-frame counter period, so an
 echo cannot be mistaken for another node's frame (and on CAN each ID has one sender).
@@ -30,15 +31,14 @@ import ipaddress
 import os
 import socket
 import struct
-import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Iterable, Mapping
 
 import can
 
-from .codec import Codec, FrameValidator
+from .codec import Codec
 
 #: Host-local (interface-local scope) default group for udp_multicast between processes.
 HOST_LOCAL_GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
@@ -104,39 +104,6 @@ class BusConfig:
             if self.receive_own_messages:
                 raise BusConfigError(f"{path}.receive_own_messages: udp_multicast cannot do this "
                                      "(it always echoes; see EchoFilter); expected false")
-
-    @classmethod
-    def from_mapping(cls, data: Any, path: str = "bus") -> "BusConfig":
-        """Build from a parsed YAML/JSON mapping. Unknown keys are errors. If ``interface`` is
-        udp_multicast and no channel is given, the channel defaults to HOST_LOCAL_GROUP."""
-        if not isinstance(data, Mapping):
-            raise BusConfigError(f"{path}: got {data!r} ({type(data).__name__}), expected a mapping")
-        known = [f.name for f in fields(cls)]
-        for key in data:
-            if key not in known:
-                raise BusConfigError(f"{path}.{key}: unknown key (value {data[key]!r}); "
-                                     f"expected one of {', '.join(known)}")
-        kw = dict(data)
-        if kw.get("interface") == UDP_MULTICAST and "channel" not in kw:
-            kw["channel"] = HOST_LOCAL_GROUP
-        if kw.get("extra") is None:
-            kw.pop("extra", None)
-        try:
-            return cls(**kw)
-        except BusConfigError as e:  # report the caller's key path
-            msg = str(e)
-            raise BusConfigError(path + msg[3:] if msg.startswith("bus") else msg) from None
-
-    @classmethod
-    def from_yaml(cls, text: str, path: str = "bus") -> "BusConfig":
-        """Parse YAML text holding the bus mapping (e.g. ``interface: virtual``)."""
-        import yaml
-
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise BusConfigError(f"{path}: not valid YAML: {e}") from None
-        return cls.from_mapping({} if data is None else data, path)
 
 
 def make_bus(cfg: BusConfig) -> can.BusABC:
@@ -229,64 +196,6 @@ def tick_messages(codec: Codec, ids: Iterable[int], mark: float = 0.0) -> dict[i
     timestamp our frames carry (:class:`EchoFilter`)."""
     return {fid: can.Message(timestamp=mark, arbitration_id=fid, data=bytes(codec.by_id[fid].length),
                              is_extended_id=False) for fid in ids}
-
-
-class CanNode:
-    """A bus plus codec: sends with per-ID counters, receives validated frames, drops echoes.
-
-    ``recv(timeout)`` returns ``(name, values)`` of the next valid frame or None on timeout.
-    Rejected frames are counted in ``validator.rejects``; own echoes in ``echo.echoes`` and are
-    not rejects. A frame on one of our own IDs that is not an echo is counted in
-    ``foreign_own_id`` (another node sends our ID: a wiring/config fault) and dropped.
-    """
-
-    def __init__(self, bus: can.BusABC, codec: Codec, *, echo_filter: bool = False,
-                 max_delta: int = 2):
-        from .codec import Transmitter
-
-        self.bus = bus
-        self.codec = codec
-        self.tx = Transmitter(codec)
-        self.validator = FrameValidator(codec, max_delta)
-        self.echo = EchoFilter(bus=bus) if echo_filter else None
-        self.foreign_own_id = 0
-
-    def send_frames(self, frames: Iterable[tuple[int, bytes]], timeout: float | None = None) -> None:
-        echo = self.echo
-        mark = echo.mark if echo is not None else 0.0
-        for can_id, data in frames:
-            if echo is not None:
-                echo.sent(can_id, data)
-            self.bus.send(can.Message(timestamp=mark, arbitration_id=can_id, data=data, is_extended_id=False),
-                          timeout=timeout)
-
-    def send(self, name: str, values, timeout: float | None = None) -> None:
-        self.send_frames((self.tx.frame(name, values),), timeout)
-
-    def recv(self, timeout: float | None = 0.0) -> tuple[str, tuple] | None:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self.bus.recv(remaining)
-            if msg is None:
-                return None
-            if self.echo is not None:
-                if self.echo.is_echo(msg.arbitration_id, msg.data):
-                    continue
-                if self.echo.own_id(msg.arbitration_id):
-                    self.foreign_own_id += 1
-                    continue
-            r = self.validator.check_message(msg)
-            if r is not None:
-                return r
-
-    def shutdown(self) -> None:
-        self.bus.shutdown()
-
-
-def make_node(cfg: BusConfig, codec: Codec, max_delta: int = 2) -> CanNode:
-    """``make_bus`` plus a :class:`CanNode`; the echo filter is on for udp_multicast."""
-    return CanNode(make_bus(cfg), codec, echo_filter=cfg.interface == UDP_MULTICAST, max_delta=max_delta)
 
 
 def scenario_bus_config(bus, interface: str | None = None, channel: str | None = None) -> BusConfig:
