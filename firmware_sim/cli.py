@@ -19,7 +19,7 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # before numpy loads; see rtctl/cli/main.py
 
-from rtctl.cli.common import add_scenario_arguments, print_summary, scenario_path  # noqa: E402
+from rtctl.cli.common import add_dbc_argument, add_scenario_arguments, dbc_overrides, print_summary, scenario_path  # noqa: E402
 
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
 
@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_arguments(p)
     p.add_argument("--interface", help="python-can interface (overrides bus.interface)")
     p.add_argument("--channel", help="bus channel (overrides bus.channel)")
+    add_dbc_argument(p)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: Sync per tick, wait for the controller (default); realtime: fixed rate")
     p.add_argument("--log", metavar="TRUTH.mcap", help="MCAP record: truth, CAN rx/tx/rejected, events")
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from rtctl.can.bus import BusConfigError, scenario_bus_config
-    from rtctl.can.codec import Codec
+    from rtctl.can.codec import DEFAULT_DBC, Codec
     from rtctl.config import load_scenario
     from rtctl.configio import ConfigError
     from rtctl.loop import poll_budget_s
@@ -54,14 +55,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     try:
-        scenario = load_scenario(scenario_path(args.scenario), args.overrides)
+        scenario = load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)])
         cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     except (ConfigError, BusConfigError) as exc:
         return fail(str(exc))
     for w in scenario.warnings:
         print(f"firmware-sim: warning: {w}", file=sys.stderr)
     try:
-        can_node = open_transport(cfg, Codec.from_dbc())
+        codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
+    except (OSError, ValueError) as exc:   # cantools' parse errors are ValueErrors too
+        return fail(f"bus.dbc: {scenario.bus.dbc or DEFAULT_DBC}: {exc}")
+    try:
+        can_node = open_transport(cfg, codec)
     except Exception as exc:  # python-can raises several types (CanError, OSError, ValueError, ImportError)
         return fail(f"cannot open bus {cfg.interface} {cfg.channel}: {exc}")
     stopping = []

@@ -399,6 +399,7 @@ class Bus:
     hop_limit: int = 0
     receive_own_messages: bool = False
     extra: dict = field(default_factory=dict, hash=False)
+    dbc: str = ""                    # the robot's own DBC (relative to the file that sets it); "": the shipped atrv2.dbc
 
 
 @dataclass(frozen=True)
@@ -518,7 +519,7 @@ def compose(path: str | Path) -> tuple[dict, Sources, Path]:
             if not isinstance(ref, str):
                 raise ConfigError(f"{path}: {section}.include: {ref!r}: expected the path of a YAML file")
         if isinstance(ref, str):
-            sub = (base / ref).resolve()
+            sub = _section_file(path, section, ref)
             data = load_yaml(sub)
             if data is not None and not isinstance(data, dict):
                 raise ConfigError(f"{sub}: <top>: {data!r}: expected a mapping ({section})")
@@ -530,7 +531,28 @@ def compose(path: str | Path) -> tuple[dict, Sources, Path]:
                 tree["terrain"].setdefault("file", "")
                 if tree["terrain"]["file"]:
                     tree["terrain"]["file"] = str((sub.parent / tree["terrain"]["file"]).resolve())
+    bus = tree.get("bus")
+    if isinstance(bus, dict) and isinstance(bus.get("dbc"), str) and bus["dbc"]:   # relative to the file that sets it
+        bus["dbc"] = str((Path(sources.of("bus.dbc")).parent / bus["dbc"]).resolve())
     return tree, sources, base
+
+
+def _section_file(path: Path, section: str, ref: str) -> Path:
+    """A section's file: ``ref`` relative to the scenario file; when that does not exist and
+    ``ref`` is relative, the shipped file it names (rtctl.resources.section_file: the file
+    name, .yaml added if it has none, in the section's shipped folder -- ``robot: atrv2`` or
+    ``robot: ../robot/atrv2.yaml``). Neither: a ConfigError naming both places tried."""
+    from .resources import SECTION_DIRS, section_file, section_names
+    sub = (path.parent / ref).resolve()
+    if sub.exists() or Path(ref).is_absolute():
+        return sub
+    shipped = section_file(section, ref)
+    if shipped is not None:
+        return shipped
+    if section not in SECTION_DIRS:
+        raise ConfigError(f"{path}: {section}: {ref!r}: no such file {sub} (a {section} section has no shipped files)")
+    raise ConfigError(f"{path}: {section}: {ref!r}: no such file {sub}, and no shipped {SECTION_DIRS[section]}/"
+                      f"{Path(ref).name}{'' if Path(ref).suffix else '.yaml'} (shipped: {', '.join(section_names(section))})")
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -556,6 +578,9 @@ def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ())
         apply_override(tree, assignment, sources)
     scenario = build_dataclass(Scenario, tree, "", sources)
     scenario = replace(scenario, base_dir=str(base))
+    if scenario.bus.dbc and not Path(scenario.bus.dbc).is_file():
+        raise ConfigError(f"{sources.of('bus.dbc')}: bus.dbc: {scenario.bus.dbc!r}: expected the path of a DBC file "
+                          f"(empty: the shipped atrv2.dbc)")
     # Trajectory feasibility needs the robot: checked here so the error names the trajectory.
     from .trajectory import check_feasible, make_trajectory
     try:

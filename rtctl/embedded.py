@@ -16,7 +16,7 @@ def run_embedded(scenario, ctl_log=None, sim_log=None) -> tuple[dict, dict]:
     import can
 
     from firmware_sim.node import FirmwareNode, run_lockstep as sim_lockstep
-    from .can.codec import Codec
+    from .can.codec import DEFAULT_DBC, Codec
     from .flightlog import run_attachments, run_metadata
     from .loop import run_lockstep
     from .node import ControllerNode
@@ -25,7 +25,7 @@ def run_embedded(scenario, ctl_log=None, sim_log=None) -> tuple[dict, dict]:
 
     channel = f"rtctl-embedded-{os.getpid()}-{id(scenario)}"
     scenario = replace(scenario, bus=replace(scenario.bus, interface="virtual", channel=channel))
-    codec = Codec.from_dbc()
+    codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     ctl_rec = Recorder(ctl_log, metadata=run_metadata(scenario, "demo", mode="embedded lock-step"),

@@ -18,11 +18,11 @@ from pathlib import Path
 import yaml
 
 from . import __version__
+from .resources import dbc_path
 from .controller import ControlOutput
 from .recorder import (Recorder, encode_tick, encode_truth, log_message, path_scene_update, pose_message,
                        terrain_attachment, transform_message)
 
-DBC_PATH = Path(__file__).resolve().parent.parent / "config" / "atrv2.dbc"
 NS = 1_000_000_000
 
 
@@ -66,8 +66,9 @@ def run_metadata(scenario, source: str, **extra) -> dict:
 
 def run_attachments(scenario, terrain=None) -> list:
     att = [("scenario.yaml", "application/yaml", yaml.safe_dump(scenario.to_dict(), sort_keys=False).encode())]
-    if DBC_PATH.exists():
-        att.append(("atrv2.dbc", "text/plain", DBC_PATH.read_bytes()))
+    dbc = Path(scenario.bus.dbc) if scenario.bus.dbc else dbc_path()   # the DBC the run used
+    if dbc.is_file():
+        att.append((dbc.name, "text/plain", dbc.read_bytes()))
     if terrain is not None:
         d = terrain.describe()
         if d["kind"] == "grid":

@@ -9,7 +9,7 @@ Why it is built this way:
 * Crash safety: every ``flush_interval_s`` the writer closes the current chunk and flushes the
   file to the OS (``mcap.writer.Writer.flush``), so a SIGKILL loses at most that much. The
   writer writes the header, metadata and attachments first, so they survive a crash too.
-  ``close`` writes the summary and indexes; ``tools.rtctl_log.reader`` recovers files without.
+  ``close`` writes the summary and indexes; ``rtctl_log.reader`` recovers files without.
 * Timestamps are the caller's: ``log_time == publish_time`` is the ``log_time_ns`` given to
   ``put`` (PlotJuggler and Foxglove read one or the other). The recorder reads its clock
   (``clock``, rtctl.clock; CLOCK_MONOTONIC unless a test passes a simulated one) only to pace

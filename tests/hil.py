@@ -108,7 +108,7 @@ def _last_json(out: str, err: str) -> dict:
 
 def messages(path: Path, topic: str):
     """Decoded JSON messages of one topic of an MCAP flight record."""
-    from tools.rtctl_log.reader import open_log
+    from rtctl_log.reader import open_log
     return [(t, json.loads(bytes(d))) for _, t, d in open_log(str(path)).messages([topic])]
 
 

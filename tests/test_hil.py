@@ -273,7 +273,7 @@ def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, t
     assert last == [0.0, 0.0, 0.0, 0.0]
     import subprocess
     import sys
-    info = subprocess.run([sys.executable, "-m", "tools.rtctl_log.main", "info", str(run.ctl_log), "--json"],
+    info = subprocess.run([sys.executable, "-m", "rtctl_log.main", "info", str(run.ctl_log), "--json"],
                           capture_output=True, text=True, cwd=ROOT)
     assert info.returncode == 0
     import json

@@ -67,7 +67,7 @@ def test_a_tick_without_the_law_is_recorded_as_zeros_and_the_torque_commanded(tm
     import json
 
     from rtctl.recorder import Recorder
-    from tools.rtctl_log.reader import open_log
+    from rtctl_log.reader import open_log
     rec = Recorder(tmp_path / "idle.mcap", inline=True)
     b = Bench()
     b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec)
@@ -204,7 +204,7 @@ def test_lockstep_writes_its_flight_record_between_ticks_never_in_one(tmp_path):
     assert all(e and e[0][0] == "write" and e[0][1] > 0 for e in after)
     import json
 
-    from tools.rtctl_log.reader import open_log
+    from rtctl_log.reader import open_log
     log = open_log(str(tmp_path / "ls.mcap"))
     assert [json.loads(bytes(d))["tick"] for _, _, d in log.messages(["/rtctl/tick"])] == [0, 1, 2]
     assert not log.truncated and rec.dropped == 0

@@ -18,9 +18,9 @@ from mcap.reader import make_reader
 import rtctl.recorder as R
 from rtctl import schemas
 from rtctl.recorder import Recorder
-from tools.rtctl_log.info import info
-from tools.rtctl_log.reader import loads, open_log
-from tools.rtctl_log.summary import summarize
+from rtctl_log.info import info
+from rtctl_log.reader import loads, open_log
+from rtctl_log.summary import summarize
 
 PY = sys.executable
 
@@ -345,7 +345,7 @@ def test_sigkill_loses_at_most_half_a_second(tmp_path):
     assert n - 1 >= last_possible - 500, f"lost {last_possible - (n - 1)} ms of records"
     assert n >= 2000
     assert s["log"]["stats_seen"] and s["log"]["dropped_records"] == 0
-    cli = subprocess.run([PY, "-m", "tools.rtctl_log.main", "info", str(path)], capture_output=True, text=True)
+    cli = subprocess.run([PY, "-m", "rtctl_log.main", "info", str(path)], capture_output=True, text=True)
     assert cli.returncode == 0 and "TRUNCATED" in cli.stdout
 
 

@@ -15,10 +15,10 @@ from mcap.writer import Writer
 
 import rtctl.recorder as R
 from rtctl.recorder import Recorder
-from tools.rtctl_log import main as cli
-from tools.rtctl_log.export import export_candump, export_csv, flatten
-from tools.rtctl_log.plot import DPI, FIGSIZE, plot
-from tools.rtctl_log.summary import summarize
+from rtctl_log import main as cli
+from rtctl_log.export import export_candump, export_csv, flatten
+from rtctl_log.plot import DPI, FIGSIZE, plot
+from rtctl_log.summary import summarize
 
 PY = sys.executable
 N = 20000                     # ticks at 1 kHz
@@ -115,7 +115,7 @@ def expected_tracking(pos, t, settle, thr=0.05):
 
 
 def test_summary_reports_the_known_numbers(run):
-    out = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", run["path"], "--json"],
+    out = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"], "--json"],
                          capture_output=True, text=True, check=True)
     s = json.loads(out.stdout)
     ks = range(50, N)
@@ -164,7 +164,7 @@ def test_summary_against_truth_and_settle_override(run):
     assert tt["rms_m"] == pytest.approx(0.02, abs=1e-9) and tt["max_m"] == pytest.approx(0.02, abs=1e-9)
     assert tt["final_m"] == pytest.approx(0.02, abs=1e-9) and tt["settling_time_s"] == 0.0
     assert s["tracking"]["settle_s"] == 1.0 and s["tracking"]["threshold_m"] == 0.1
-    text = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", run["path"], "--truth", run["truth"]],
+    text = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"], "--truth", run["truth"]],
                           capture_output=True, text=True, check=True).stdout
     assert "tracking (truth)" in text and "ERROR" in text and "RUNNING -> FAULT" in text
 
@@ -319,7 +319,7 @@ def test_bad_input_exits_2_with_one_line(bad_files, kind, cmd, tmp_path, capsys)
 def test_bad_input_through_the_console_script(bad_files):
     for kind, needle in (("garbage", "not an MCAP file"), ("empty", "empty file"), ("foreign", "foreign MCAP"),
                          ("header_cut", "truncated beyond repair")):
-        p = subprocess.run([PY, "-m", "tools.rtctl_log.main", "summary", str(bad_files[kind])],
+        p = subprocess.run([PY, "-m", "rtctl_log.main", "summary", str(bad_files[kind])],
                            capture_output=True, text=True)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr
         assert len(p.stderr.strip().splitlines()) == 1

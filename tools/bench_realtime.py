@@ -92,7 +92,7 @@ def hil_run(rate_hz: float, seconds: float, port: int, log: Path, sample_rss_eve
         raise SystemExit(f"rtctl run failed ({ctl.returncode}): {err}")
     stats = json.loads(out.strip().splitlines()[-1])
     late, comp = [], []
-    from tools.rtctl_log.reader import open_log
+    from rtctl_log.reader import open_log
     for _, _, data in open_log(str(log)).messages(["/rtctl/tick"]):
         msg = json.loads(bytes(data))
         if msg.get("wake_lateness_s") is not None:

@@ -244,7 +244,7 @@ def main(argv=None) -> int:
     n = generate_log(path, args.minutes)
     gen = time.perf_counter() - a
     a = time.perf_counter()
-    out = subprocess.run([sys.executable, "-m", "tools.rtctl_log.main", "summary", path, "--json"],
+    out = subprocess.run([sys.executable, "-m", "rtctl_log.main", "summary", path, "--json"],
                          capture_output=True, text=True)
     dt = time.perf_counter() - a
     ok = "ok" if out.returncode == 0 else f"FAILED rc={out.returncode}: {out.stderr.strip()}"
@@ -253,7 +253,7 @@ def main(argv=None) -> int:
     if backend == "orjson":
         a = time.perf_counter()
         code = ("import sys; sys.modules['orjson'] = None\n"
-                "from tools.rtctl_log.main import main; sys.exit(main(['summary', sys.argv[1], '--json']))")
+                "from rtctl_log.main import main; sys.exit(main(['summary', sys.argv[1], '--json']))")
         out = subprocess.run([sys.executable, "-c", code, path], capture_output=True, text=True)
         print(f"    the same with the stdlib json (orjson hidden): {time.perf_counter() - a:.1f} s wall "
               f"({'ok' if out.returncode == 0 else 'FAILED'})")

@@ -8,8 +8,6 @@ from pathlib import Path
 
 from ..configio import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
-
 
 def add_scenario_arguments(parser, positional: bool = True) -> None:
     if positional:
@@ -19,17 +17,36 @@ def add_scenario_arguments(parser, positional: bool = True) -> None:
 
 
 def scenario_path(name: str) -> Path:
+    """A scenario file: ``name`` itself when it exists or ends in .yaml/.yml, else the shipped
+    scenario of that name (``paper``, ``faults/estop``). An unknown name is a ConfigError that
+    lists the shipped ones."""
+    from ..resources import scenario_file, scenario_names
     p = Path(name)
     if p.exists() or p.suffix in (".yaml", ".yml"):
         return p
-    return CONFIG_DIR / "scenarios" / f"{name}.yaml"
+    shipped = scenario_file(name)
+    if shipped is None:
+        raise ConfigError(f"{name}: no such file and no shipped scenario of that name "
+                          f"(shipped: {', '.join(scenario_names())}; rtctl scenarios lists them)")
+    return shipped
+
+
+def add_dbc_argument(parser) -> None:
+    parser.add_argument("--dbc", metavar="FILE.dbc",
+                        help="the robot's own DBC (overrides bus.dbc; default: the shipped atrv2.dbc)")
+
+
+def dbc_overrides(args) -> list[str]:
+    """``--dbc FILE`` as the override ``bus.dbc=<absolute path>`` (JSON-quoted: valid YAML)."""
+    dbc = getattr(args, "dbc", None)
+    return [f"bus.dbc={json.dumps(str(Path(dbc).resolve()))}"] if dbc else []
 
 
 def load(args):
     """Load the scenario or print the config error and return None."""
     from ..config import load_scenario
     try:
-        return load_scenario(scenario_path(args.scenario), args.overrides)
+        return load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)])
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None

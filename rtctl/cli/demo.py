@@ -2,7 +2,7 @@
 lock-step on python-can's in-process ``virtual`` bus; prints the summary."""
 from __future__ import annotations
 
-from .common import CONFIG_DIR, print_summary
+from .common import print_summary
 
 KEYS = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
         "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks")
@@ -22,8 +22,9 @@ def run(args) -> int:
     from ..config import load_scenario
     from ..configio import ConfigError
     from ..embedded import run_embedded
+    from ..resources import shipped
     try:
-        scenario = load_scenario(CONFIG_DIR / "scenarios" / "paper.yaml", args.overrides)
+        scenario = load_scenario(shipped("scenarios", "paper.yaml"), args.overrides)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -12,13 +12,14 @@ import sys
 import time
 from dataclasses import replace
 
-from .common import add_scenario_arguments, load
+from .common import add_dbc_argument, add_scenario_arguments, load
 
 
 def add_arguments(parser) -> None:
     add_scenario_arguments(parser)
     parser.add_argument("--interface", help="python-can interface (overrides bus.interface)")
     parser.add_argument("--channel", help="python-can channel (overrides bus.channel)")
+    add_dbc_argument(parser)
     parser.add_argument("--sync", action="store_true", help="lock-step: one tick per Sync frame")
     parser.add_argument("--duration", type=float, help="stop after this many seconds (default: run until a signal)")
     parser.add_argument("--exit-on-stop", action="store_true", help="exit once a fault has stopped the robot")
@@ -54,7 +55,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
              interface=None, channel=None):
     """Plain function behind the command; returns the statistics dict."""
     from ..can.bus import EchoFilter, UDP_MULTICAST, make_bus, scenario_bus_config
-    from ..can.codec import Codec
+    from ..can.codec import DEFAULT_DBC, Codec
     from ..flightlog import run_attachments, run_metadata
     from ..loop import (RealtimeSettings, fifo_priority, lockstep_throttle_warning, poll_budget_s, rt_throttle,
                         run_fixed_rate, run_lockstep, warn)
@@ -62,7 +63,7 @@ def run_node(scenario, *, sync=False, duration=None, log_path=None, exit_on_stop
     from ..recorder import REALTIME_CHUNK, Recorder
 
     bus_cfg = scenario_bus_config(scenario.bus, interface, channel)
-    codec = Codec.from_dbc()
+    codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
     bus = make_bus(bus_cfg)
     rec = Recorder(log_path, metadata=run_metadata(scenario, "run", mode="sync" if sync else "fixed-rate"),
                    attachments=run_attachments(scenario), chunk_size=REALTIME_CHUNK,
