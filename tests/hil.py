@@ -2,11 +2,12 @@
 
 Transports: ``udp_multicast`` on an interface-local ff11: group with hop_limit 0 (always,
 here), and real SocketCAN ``vcan0`` where it exists (natively, or inside the QEMU VM of
-tools/vcan_qemu.sh). Each run gets its own UDP port so runs cannot hear each other.
+tools/vcan_qemu.sh). Each run gets a multicast group and a UDP port of its own (a port that
+is free when the run starts, not one counted from a fixed base): runs cannot hear each other,
+nor another process's bus on this machine (a benchmark, another test session).
 """
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import signal
@@ -17,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from conftest import free_udp_port, unique_group
+
 ROOT = Path(__file__).resolve().parents[1]
-GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6173"
-_ports = itertools.count(44000 + (os.getpid() * 7) % 3000)
 HAS_VCAN = Path("/sys/class/net/vcan0").exists()
 # Inside tools/vcan_qemu.sh everything runs under software emulation, 10-20x slower: the
 # runs there are shortened (the checks are the same).
@@ -43,8 +44,8 @@ TRANSPORTS_LONG = [
 
 def bus_args(transport: str) -> list[str]:
     if transport == "udp_multicast":
-        return ["--set", "bus.interface=udp_multicast", "--set", f"bus.channel={GROUP}",
-                "--set", f"bus.extra.port={next(_ports)}"]
+        return ["--set", "bus.interface=udp_multicast", "--set", f"bus.channel={unique_group()}",
+                "--set", f"bus.extra.port={free_udp_port()}"]
     return ["--set", "bus.interface=socketcan", "--set", "bus.channel=vcan0"]
 
 
