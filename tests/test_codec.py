@@ -11,7 +11,7 @@ from rtctl.can import codec as C
 from rtctl.can.codec import (DEFAULT_DBC, Codec, ControllerState, CtrlStatus, DriveFault,
                              DriveStatus, EStopSource, Estimate, EstimateAssembler, FaultCode,
                              FrameValidator, GpsFixType, TorqueAssembler, Transmitter)
-from rtctl.can.e2e import (COUNTER_MODULO, TxCounters, counter_delta, crc8_j1850, crc_constant,
+from rtctl.can.e2e import (COUNTER_MODULO, TxCounters, crc8_j1850, crc_constant,
                            e2e_crc, position_tables)
 
 
@@ -124,12 +124,11 @@ def test_position_tables_equal_bytewise_crc():
             assert crc == e2e_crc(did, frame)
 
 
-def test_tx_counters_wrap_and_delta():
+def test_tx_counters_wrap():
     c = TxCounters()
     seq = [c.next(0x100) for _ in range(32)]
     assert seq[:16] == list(range(15)) + [0] and max(seq) == 14
     assert c.next(0x101) == 0  # per ID
-    assert counter_delta(0, 14) == 1 and counter_delta(3, 3) == 0 and counter_delta(1, 14) == 2
     assert COUNTER_MODULO == 15
 
 

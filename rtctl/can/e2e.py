@@ -102,11 +102,6 @@ def crc_constant(data_id: int, length: int) -> int:
     return r ^ CRC_XOROUT
 
 
-def counter_delta(new: int, old: int) -> int:
-    """Increment from ``old`` to ``new`` modulo 15: 0 = repeated, 1 = next, >1 = frames lost."""
-    return (new - old) % COUNTER_MODULO
-
-
 class TxCounters:
     """Per-CAN-ID alive counters of a sender: ``next(can_id)`` gives 0, 1, .., 14, 0, ..."""
 
