@@ -40,8 +40,8 @@ from typing import Callable
 
 import can
 
-from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveStatus, EStopSource, Estimate,
-                             FaultCode, GpsFixType, TorqueAssembler)
+from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveStatus, EStopSource, FaultCode,
+                             TorqueAssembler)
 from rtctl.config import Scenario
 from rtctl.flightlog import NS
 from rtctl.clock import MONOTONIC
@@ -55,6 +55,7 @@ from .drives import Drives
 from .events import EventSchedule, PatchedTerrain, describe
 from .faults import FaultyBus
 from .plant import make_plant
+from .publish import Publisher
 from .sensors import EstimateStream, RawSensors
 
 
@@ -84,7 +85,7 @@ class FirmwareNode:
             transport.assembler = TorqueAssembler(self.codec, resync=None)
         self.assembler = transport.assembler
         self.T = scenario.controller.period
-        self.limits = lim = self.codec.limits
+        lim = self.codec.limits
         if self.T > lim.sync_period_max:
             raise ValueError(f"controller.rate_hz = {scenario.controller.rate_hz}: the Sync frame's Period "
                              f"holds at most {lim.sync_period_max} s (a rate of at least "
@@ -98,8 +99,7 @@ class FirmwareNode:
         # sensors.mode: raw -- GPS fixes, gyro and wheel speeds instead of state estimates
         self.raw = RawSensors(scenario.sensors, self.plant.robot.r, self.plant.robot.t, scenario.sensors.seed) \
             if scenario.sensors.mode == "raw" else None
-        self.sensor_seq = 0
-        self.gps_hacc = min(lim.hacc_max, scenario.sensors.gps.noise.sigma)
+        self.pub = Publisher(self.tx, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
         self.limit = self.plant.limit   # the drives' own limit (plant.robot's, where it differs)
         self.d0 = scenario.controller.d0
@@ -123,8 +123,6 @@ class FirmwareNode:
         self.k = 0
         self.events_log: list[dict] = []
         # counters
-        self.seq = 0
-        self.last_estimate: Estimate | None = None
         self.estimate_sets = 0
         self.frames_rx = self.frames_tx = 0
         self.replayed = self.tx_errors = self.encode_errors = 0
@@ -235,17 +233,14 @@ class FirmwareNode:
         return True
 
     def _publish(self, meas_bus_time: float, values) -> None:
-        """One estimate set: Seq advances per set; Time = measurement time on the bus clock."""
-        self.seq += 1
-        est = Estimate(self.seq, meas_bus_time, *values)
+        """One estimate set (Time = measurement time on the bus clock)."""
         try:
-            frames = self.tx.estimate_frames(est)
+            frames = self.pub.estimate(meas_bus_time, values)
         except ValueError as exc:   # NaN or out of the DBC range (a diverged plant)
             self.encode_errors += 1
             if self.encode_errors == 1:
                 self.log(self.now, "ERROR", f"estimate not encodable, not sent: {exc}")
             return
-        self.last_estimate = est
         if self._send(frames):
             self.estimate_sets += 1
 
@@ -262,14 +257,14 @@ class FirmwareNode:
 
     def _send_status(self) -> None:
         if self.k % self.status_every == 0:
-            self._send((self.tx.frame("DriveStatus", self.drive_status()),))
+            self._send(self.pub.drive_status(self.drive_status()))
 
     def resend_start(self) -> None:
         """Lock-step start-up: repeat the last estimate set (same Seq) and Sync(0) while no
         controller has answered yet (it may not have been listening)."""
-        if self.last_estimate is not None:
-            self._send(self.tx.estimate_frames(self.last_estimate))
-        self._send((self.tx.frame("Sync", (0, self.T)),), essential=True)
+        if self.pub.last_estimate is not None:
+            self._send(self.pub.repeat_estimate())
+        self._send(self.pub.sync(0, self.T), essential=True)
 
     # ------------------------------------------------------------------ the tick
     def _begin(self, t: float) -> None:
@@ -294,20 +289,10 @@ class FirmwareNode:
         self._send_status()
 
     def _publish_raw(self, t: float) -> None:
-        """Raw sensors: a GPS fix when one is due (FixTime on the bus clock), and every tick the
-        gyro yaw rate and the four wheel speeds (left wheels 1, 4; right wheels 2, 3)."""
+        """Raw sensors: a GPS fix when one is due, and every tick a gyro + wheels sample."""
         fix, gyro, (wl, wr) = self.raw.update(t, self.plant.full_state())
-        f = self.tx.frame
         try:
-            frames = []
-            if fix is not None:
-                t_fix, X, Y, seq = fix
-                frames += [f("GpsPosition", (seq, X, Y)),
-                           f("GpsFixInfo", (seq, (t_fix + self.bus_offset) % self.limits.time_wrap,
-                                            GpsFixType.SIMULATED, self.gps_hacc))]
-            self.sensor_seq = (self.sensor_seq + 1) % self.limits.sensor_seq_modulo
-            q = self.sensor_seq
-            frames += [f("GyroYawRate", (q, gyro)), f("WheelSpeedsFront", (q, wl, wr)), f("WheelSpeedsRear", (q, wr, wl))]
+            frames = self.pub.raw(fix, gyro, wl, wr, self.bus_offset)
         except ValueError as exc:   # a diverged plant: not encodable
             self.encode_errors += 1
             if self.encode_errors == 1:
@@ -343,7 +328,7 @@ class FirmwareNode:
         self.k = k
         self.now = t = k * self.T
         self._begin(t)
-        self._send((self.tx.frame("Sync", (k, self.T)),), essential=True)
+        self._send(self.pub.sync(k, self.T), essential=True)
 
     def end_tick(self) -> None:
         """Watchdog at bus time ``self.now``, then one plant step of T with the held torques."""
@@ -396,10 +381,7 @@ class FirmwareNode:
         self.now = now
         self.poll(now)
         if self.t is None:   # drives not enabled yet: publish the held state, no plant time
-            self.seq += 1
-            est = Estimate(self.seq, now, *self.initial_state)
-            self.last_estimate = est
-            if self._send(self.tx.estimate_frames(est)):
+            if self._send(self.pub.estimate(now, self.initial_state)):
                 self.estimate_sets += 1
             self._send_status()
             self.k += 1
