@@ -206,3 +206,38 @@ def test_pyproject_ships_no_tools_package():
     assert not any(p == "tools" or p.startswith("tools.") for p in st["packages"])
     assert st["package-dir"]["rtctl_config"] == "config"
     assert project["project"]["scripts"]["rtctl-log"] == "rtctl_log.main:main"
+
+
+def test_every_package_of_the_checkout_is_in_the_wheel_list():
+    """pyproject.toml lists the packages (the config mapping rules out packages.find): a new
+    subpackage must be listed too, or the wheel would lack it."""
+    import tomllib
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("rtctl", "firmware_sim", "rtctl_log")
+             for p in (ROOT / top).rglob("__init__.py")}
+    assert found | {"rtctl_config"} == listed
+
+
+def test_rtctl_run_exits_3_on_an_internal_error(monkeypatch, capsys):
+    """deploy/rtctl.service restarts on 3 (RestartPreventExitStatus=1 2): an exception must not
+    leave with Python's 1, the fault stop's code."""
+    import rtctl.cli.run as run_cmd
+    from rtctl.cli.main import main
+
+    def boom(*a, **k):
+        raise RuntimeError("a bug")
+    monkeypatch.setattr(run_cmd, "run_node", boom)
+    assert main(["run", "paper", "--no-log", "--interface", "virtual"]) == 3
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.strip().splitlines()[-1] == "error: internal: RuntimeError: a bug"
+
+
+def test_the_service_restarts_on_what_rtctl_run_documents():
+    import configparser
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.read_string((ROOT / "deploy" / "rtctl.service").read_text())
+    svc = unit["Service"]
+    assert svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"].split() == ["1", "2"]
+    doc = (ROOT / "rtctl" / "cli" / "run.py").read_text()
+    assert "0 clean, 1 ended in a fault, 2 bad configuration, 3 an internal error" in doc
+    assert svc["User"] == "rtctl" and "/etc/rtctl/robot.yaml" in svc["ExecStart"]

@@ -2,7 +2,9 @@
 
 Every run leaves an MCAP flight record (``--log``, default ``rtctl-run-<time>.mcap``).
 SIGINT/SIGTERM: safe stop, log flushed, exit 0. SIGUSR1: re-arm after a fault stop.
-Exit codes: 0 clean, 1 ended in a fault, 2 bad configuration.
+Exit codes: 0 clean, 1 ended in a fault, 2 bad configuration, 3 an internal error (an
+exception: the traceback on stderr). deploy/rtctl.service restarts on 3 and on a crash by
+signal, not on 1 (a fault stop is deliberate) or 2 (a restart would not fix the file).
 """
 from __future__ import annotations
 
@@ -121,6 +123,11 @@ def run(args) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:   # a bug: exit 3, not Python's 1 (which is the fault stop's code)
+        import traceback
+        traceback.print_exc()
+        print(f"error: internal: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 3
     if args.json:
         print(json.dumps(stats))
     else:
