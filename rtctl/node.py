@@ -64,7 +64,6 @@ class RawSensorJoiner:
 class ControllerNode:
     def __init__(self, scenario, codec, bus: can.BusABC, *, echo_filter=None, recorder=None, sync: bool = False,
                  send_timeout_s: float = 0.0005):
-        self.sc, self.codec = scenario, codec
         self.rt = scenario.runtime
         self.T = scenario.controller.period
         init = scenario.initial
@@ -72,8 +71,7 @@ class ControllerNode:
         self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
         self.io = Transport(bus, codec, echo_filter=echo_filter, assembler=EstimateAssembler(codec),
                             send_timeout=send_timeout_s)
-        self.bus, self.tx, self.validator, self.echo = bus, self.io.tx, self.io.validator, self.io.echo
-        self.assembler = self.io.assembler
+        self.validator = self.io.validator      # the loops read its counts
         self.sup = Supervisor(scenario.runtime, scenario.controller.eta1_min)
         self.sync = sync
         self.est_ids = frozenset(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
@@ -152,7 +150,7 @@ class ControllerNode:
         if self.sup.rearm(now):
             self.ctrl.reset()
             self.est = None
-            self.assembler.reset()
+            self.io.assembler.reset()
         self._flush_events()
 
     # -- read
@@ -245,7 +243,7 @@ class ControllerNode:
         self._sync_tick = sync_tick
         sup = self.sup
         sup.step(now, fresh, self.age, self.tick_count - self.est_new_tick, self._law)
-        frames = self.tx.tick_frames(self.tick_count if self.last_sync_tick is None else self.last_sync_tick,
+        frames = self.io.tx.tick_frames(self.tick_count if self.last_sync_tick is None else self.last_sync_tick,
                                      sup.torque, int(sup.state), int(sup.fault), self.overruns)
         self._flush_events()
         return frames
@@ -290,7 +288,7 @@ class ControllerNode:
                                       (self.ch_tf, pose)))
 
     def stats(self) -> dict:
-        echo = self.echo
+        echo = self.io.echo
         return {"ticks": self.tick_count, "state": STATE_NAMES[self.sup.state], "fault": FaultCode(self.sup.fault).name,
                 "overruns": self.overruns, "rejected": {k: v for k, v in self.validator.rejects.items() if v},
                 "accepted": self.validator.accepted, "send_failures": self.send_failures,
