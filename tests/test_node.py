@@ -256,3 +256,43 @@ def test_lockstep_round_trip_from_arrival_counts_the_wait_in_the_socket():
     assert stats["sync_ticks"] == 1 and stats["round_trip_us"]["ticks"] == 1
     assert stats["arrival_to_send_us"]["p50"] >= 30_000           # the 30 ms in the queue
     assert stats["round_trip_us"]["p50"] < 30_000                 # from taking it: without them
+
+
+def test_update_computes_the_frames_and_write_sends_them():
+    """read -> update -> write: update sends nothing and returns the period's five frames (the
+    state they carry is the state after the step); write puts exactly those on the bus."""
+    b = Bench()
+    b.estimate()
+    now = b.k * b.T
+    msg = b.bus.recv(0.0)
+    while msg is not None:
+        b.node.receive(msg, now)
+        msg = b.bus.recv(0.0)
+    frames = b.node.update(now)
+    assert b.peer.recv(0.0) is None
+    assert [cid for cid, _ in frames] == [CODEC.frame_id(n) for n in
+                                          ("TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4", "CtrlStatus")]
+    assert CtrlStatus(*CODEC.decode(*frames[-1])[2]).state == ControllerState.RUNNING == b.node.state
+    b.node.write(now, frames)
+    got = []
+    while (m := b.peer.recv(0.0)) is not None:
+        got.append((m.arbitration_id, bytes(m.data)))
+    assert got == frames
+
+
+def test_a_failed_send_is_a_bus_error_at_once():
+    class Failing(can.BusABC):
+        def __init__(self, bus):
+            self.inner, self.channel_info = bus, "failing"
+            super().__init__(channel="failing")
+
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("no buffer space")
+
+        def _recv_internal(self, timeout):
+            return self.inner.recv(timeout), False
+    b = Bench()
+    b.node = ControllerNode(b.sc, CODEC, Failing(b.bus))
+    b.node.tick(0.0)
+    assert b.node.state == ControllerState.FAULT and b.node.fault == FaultCode.BUS_ERROR
+    assert b.node.stats()["send_failures"] == 1
