@@ -52,8 +52,10 @@ def sweep_names() -> list[str]:
 
 def scenario_file(name: str) -> Path | None:
     """The shipped scenario ``name`` (``paper``, ``faults/estop``), or None."""
+    if not name or ".." in Path(name).parts or Path(name).is_absolute():
+        return None
     p = shipped("scenarios", f"{name}.yaml")
-    return p if name and p.is_file() else None
+    return p if p.is_file() else None
 
 
 def section_file(section: str, ref: str) -> Path | None:

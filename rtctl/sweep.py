@@ -180,8 +180,12 @@ def load_sweep(path: str | Path, extra: list[str] | tuple[str, ...] = ()) -> Swe
     spec = build_dataclass(SpecFile, data, "", sources)
     base = path.parent
     scenario = (base / spec.scenario).resolve()
+    if not scenario.is_file() and not Path(spec.scenario).is_absolute():   # a shipped scenario by name
+        from .resources import scenario_file
+        scenario = scenario_file(str(Path(spec.scenario).with_suffix(""))) or scenario_file(Path(spec.scenario).stem) or scenario
     if not scenario.is_file():
-        raise error(sources, "scenario", spec.scenario, f"the path of a scenario YAML relative to the spec file ({scenario} does not exist)")
+        raise error(sources, "scenario", spec.scenario, f"the path of a scenario YAML relative to the spec file ({scenario} "
+                    f"does not exist), or a shipped scenario's name (rtctl scenarios lists them)")
     axes = tuple(_axis(name, raw, spec.mode, sources) for name, raw in spec.axes.items())
     owner: dict[str, str] = {}
     for a in axes:

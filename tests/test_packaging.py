@@ -241,3 +241,19 @@ def test_the_service_restarts_on_what_rtctl_run_documents():
     doc = (ROOT / "rtctl" / "cli" / "run.py").read_text()
     assert "0 clean, 1 ended in a fault, 2 bad configuration, 3 an internal error" in doc
     assert svc["User"] == "rtctl" and "/etc/rtctl/robot.yaml" in svc["ExecStart"]
+
+
+def test_shipped_sweeps_by_name_and_a_sweep_of_ones_own_on_a_shipped_scenario(tmp_path):
+    from rtctl.sweep import load_sweep
+    p = cli("sweep", "smoke", "--dry-run", cwd=tmp_path)
+    assert p.returncode == 0 and len(p.stdout.splitlines()) == 8, p.stderr      # 2 x 2 x 2 points
+    p = cli("sweep", "smok", "--dry-run", cwd=tmp_path)
+    assert p.returncode == 2 and "paper-robustness" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    spec = tmp_path / "mine.yaml"
+    for ref, expect in (("paper", "paper"), ("../scenarios/paper.yaml", "paper"), ("faults/estop", "faults/estop")):
+        spec.write_text(json.dumps({"scenario": ref, "mode": "grid", "axes": {"delay_s": [0, 0.1]}}))
+        assert Path(load_sweep(spec).scenario) == resources.scenario_file(expect)
+    spec.write_text(json.dumps({"scenario": "../robot/atrv2", "mode": "grid", "axes": {"delay_s": [0]}}))
+    with pytest.raises(ConfigError, match="or a shipped scenario's name"):
+        load_sweep(spec)
+    assert resources.scenario_file("../robot/atrv2") is None

@@ -31,6 +31,18 @@ def scenario_path(name: str) -> Path:
     return shipped
 
 
+def sweep_path(name: str) -> Path:
+    """A sweep spec: ``name`` itself when it exists or ends in .yaml/.yml, else the shipped sweep
+    of that name (``smoke``, ``paper-robustness``); an unknown name lists the shipped ones."""
+    from ..resources import shipped, sweep_names
+    p = Path(name)
+    if p.exists() or p.suffix in (".yaml", ".yml"):
+        return p
+    if name in sweep_names():
+        return shipped("sweeps", f"{name}.yaml")
+    raise ConfigError(f"{name}: no such file and no shipped sweep of that name (shipped: {', '.join(sweep_names())})")
+
+
 def add_dbc_argument(parser) -> None:
     parser.add_argument("--dbc", metavar="FILE.dbc",
                         help="the robot's own DBC (overrides bus.dbc; default: the shipped atrv2.dbc)")

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from ..configio import ConfigError
-from .common import add_scenario_arguments
+from .common import add_scenario_arguments, sweep_path
 
 
 class Progress:
@@ -37,7 +37,7 @@ class Progress:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("spec", help="sweep spec YAML (e.g. config/sweeps/paper-robustness.yaml)")
+    parser.add_argument("spec", help="sweep spec YAML (e.g. config/sweeps/paper-robustness.yaml) or a shipped sweep's name")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-<name>/)")
     parser.add_argument("--workers", type=int, default=None, help=f"local worker processes (default: {os.cpu_count()})")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://10.0.0.5:8786")
@@ -51,7 +51,7 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from .. import sweep as sw
     try:
-        spec = sw.load_sweep(args.spec, args.overrides)
+        spec = sw.load_sweep(sweep_path(args.spec), args.overrides)
         pts = sw.points(spec)
         if args.dry_run:
             for p in pts:
