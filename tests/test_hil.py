@@ -60,6 +60,7 @@ def test_enhanced_over_the_bus_equals_in_process(tmp_path, transport):
     assert sim["rms_error_m"] < 0.03
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     """10 s in real time at the default rate (500 Hz), a circle from rest on the reference terrain."""
@@ -146,10 +147,22 @@ def test_injected_delay_and_noise_reach_the_controller(tmp_path, transport):
     assert abs(sum(diffs) / len(diffs)) < 0.01
 
 
+_fault_runs: dict = {}
+
+
+def fault_run(tmp_path_factory, transport: str, name: str, sets=()):
+    """faults/NAME on ``transport``, run once a session: the scenarios' test and the tests of a
+    scenario's particular checks read the same run (each is two processes for 14 s of plant)."""
+    key = (transport, name, tuple(sets))
+    if key not in _fault_runs:
+        run = Run(tmp_path_factory.mktemp(f"fault-{name.replace('/', '-')}"), f"faults/{name}", transport, sets=sets)
+        _fault_runs[key] = (run, *run.wait())
+    return _fault_runs[key]
+
+
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
-def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_path, transport):
-    run = Run(tmp_path, "faults/corrupt", transport)
-    ctl, sim = run.wait()
+def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_path_factory, transport):
+    run, ctl, sim = fault_run(tmp_path_factory, transport, "corrupt")
     assert ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"
     assert ctl["rejected"].get("bad_crc", 0) > 10
     rejected = [m for _, m in messages(run.ctl_log, "/can/rejected")]
@@ -158,9 +171,8 @@ def test_corrupted_frames_are_rejected_and_counted_while_tracking_goes_on(tmp_pa
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
-def test_repeated_frames_are_rejected_and_do_not_feed_the_watchdog(tmp_path, transport):
-    run = Run(tmp_path, "faults/replay", transport)
-    ctl, sim = run.wait()
+def test_repeated_frames_are_rejected_and_do_not_feed_the_watchdog(tmp_path_factory, transport):
+    run, ctl, sim = fault_run(tmp_path_factory, transport, "replay")
     assert sim["rejects"].get("repeated_counter", 0) > 0
     trip = sim["watchdog_trips"][0]
     # the replayed copies start at t = 10 s; the watchdog trips 50 ms after the last fresh set
@@ -195,9 +207,8 @@ EMULATED_SETS = ["controller.rate_hz=100", "plant.max_step_s=0.002"]
 
 
 @pytest.mark.parametrize("transport, name, expect", list(fault_params()))
-def test_fault_scenarios_end_in_their_expected_state(tmp_path, transport, name, expect):
-    run = Run(tmp_path, f"faults/{name}", transport, sets=EMULATED_SETS if EMULATED else [])
-    ctl, sim = run.wait()
+def test_fault_scenarios_end_in_their_expected_state(tmp_path_factory, transport, name, expect):
+    run, ctl, sim = fault_run(tmp_path_factory, transport, name, EMULATED_SETS if EMULATED else ())
     assert ctl["state"] == expect["state"], (ctl, run.ctl_err[-1500:])
     if "fault" in expect:
         assert ctl["fault"] == expect["fault"]
@@ -233,9 +244,11 @@ def test_ramp_safe_stop(tmp_path, transport):
     assert mags[-1] == 0.0 and any(0 < m < mags[0] for m in mags)  # through values in between
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(tmp_path, transport):
-    run = Run(tmp_path, "circle", transport, sets=["duration_s=30"], sim_mode="realtime", ctl_args=["--duration", "25"])
+    # the simulator runs on for the rest of its 12 s after the kill (its summary is read at its end)
+    run = Run(tmp_path, "circle", transport, sets=["duration_s=12"], sim_mode="realtime", ctl_args=["--duration", "25"])
     try:
         wait_for(lambda: run.ctl_log.exists() and run.ctl_log.stat().st_size > 200_000, 30, "the controller running")
         time.sleep(0.5)
@@ -254,6 +267,7 @@ def test_kill9_of_the_controller_zeroes_every_motor_within_the_watchdog_timeout(
     assert truth and all(v == 0.0 for m in truth for v in m["applied_torque"])
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("transport", TRANSPORTS_LONG)
 def test_sigterm_mid_run_exits_0_with_zero_torque_and_a_complete_log(tmp_path, transport):
     run = Run(tmp_path, "circle", transport, sets=["duration_s=30", STALL_TOLERANT], sim_mode="realtime", ctl_args=["--duration", "25"])
