@@ -90,7 +90,12 @@ step "$v; python -m rtctl; rtctl scenarios; an unknown scenario: exit 2, one lin
 "$BIN/rtctl" demo --json --set duration_s=2 --set settle_s=1 >"$TMP/demo.json" || fail "rtctl demo"
 "$BIN/python" -c 'import json, sys; d = json.load(open(sys.argv[1])); assert d["controller_fault"] == "NONE" and d["ticks"] > 0, d' "$TMP/demo.json" \
   || fail "rtctl demo --json: $(cat "$TMP/demo.json")"
-step "rtctl sim paper, rtctl demo"
+# deploy/rtctl.service's /etc/rtctl/robot.yaml: the shipped robot scenario copied out of the
+# package; its ../robot/atrv2.yaml etc. resolve to the shipped files by name
+cp "$("$BIN/python" -c 'from rtctl.resources import scenario_file; print(scenario_file("robot"))')" "$TMP/etc/robot-shipped.yaml"
+"$BIN/rtctl" sim "$TMP/etc/robot-shipped.yaml" --json --set duration_s=2 --set settle_s=1 >"$TMP/robot.json" \
+  || fail "rtctl sim on the copied robot scenario"
+step "rtctl sim paper, rtctl demo, rtctl sim on a copy of the shipped robot scenario"
 
 # 6. The robot's way: a scenario of the user's that includes shipped files by name, the DBC
 #    given by --dbc (a copy of the shipped one), rtctl run against firmware-sim in lock-step.
@@ -106,8 +111,11 @@ trajectory: ../trajectories/paper.yaml                 # no such file here: the 
 terrain: reference
 initial: {X: 0.0, Y: 0.0, theta_deg: 10.0, vx: 0.5, vy: 0.5, w: -2.2, xi: 0.0}
 EOF
-GROUP=ff11:7079:7468:6f6e:6465:6d6f:6d63:6173
-PORT=$(( 47000 + $$ % 2000 ))
+# a group and a port of its own (as tests/hil.py): no other bus on this machine can be heard
+read -r GROUP PORT < <("$BIN/python" -c '
+import socket, uuid
+s = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM); s.bind(("::", 0))
+print("ff11::" + ":".join(f"{x:x}" for x in uuid.uuid4().fields[1:4]), s.getsockname()[1])')
 bus=(--interface udp_multicast --channel "$GROUP" --set bus.hop_limit=0 --set "bus.extra.port=$PORT" --dbc "$TMP/etc/robot.dbc")
 "$BIN/rtctl" run "$TMP/etc/robot.yaml" "${bus[@]}" --sync --log ctl.mcap --json >"$TMP/ctl.json" 2>"$TMP/ctl.err" &
 pids+=($!); ctl=$!
