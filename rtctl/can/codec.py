@@ -19,6 +19,10 @@ Layers, from stateless to stateful:
   controller tick (4 torques + status) and of one estimate.
 * :class:`EstimateAssembler`, :class:`TorqueAssembler` -- join the frames of one set (same
   sequence number / tick) and hand out only complete, consistent sets.
+
+The numbers the code needs from the DBC (the period of each wrapping signal, the saturation
+limits) are derived from the compiled specs once, :attr:`Codec.limits`; the enums mirror the
+DBC's value tables by name and :meth:`Codec.from_dbc` refuses a DBC whose tables differ.
 """
 from __future__ import annotations
 
