@@ -107,6 +107,33 @@ def _check_poles(poles: np.ndarray, key: str) -> None:
 
 
 @dataclass(frozen=True)
+class Adaptation:
+    """Online estimates of m, I, mu and f_r (rtctl/adaptation.py), fed to the law."""
+
+    enabled: bool = True
+    filter_tau: float = 0.1         # s, the regressor's filter 1 / (tau s + 1)
+    memory_s: float = 10.0          # s, forgetting time constant of the least squares
+    period_s: float = 0.02          # s, an update at most this often
+    min_speed: float = 0.2          # m/s, no update below (at rest nothing is excited)
+    noise_var: float = 400.0        # N^2, the equations' residual variance (unmodelled, noise)
+    min_excitation: float = 0.05    # an equation updates when its regressor's prior information exceeds this x noise_var
+    m_range: tuple[float, float] = (0.5, 2.0)     # x robot.m
+    I_range: tuple[float, float] = (0.5, 2.5)     # x robot.I
+    mu_range: tuple[float, float] = (0.05, 2.0)   # lateral friction coefficient
+    f_r_range: tuple[float, float] = (0.0, 0.5)   # rolling resistance coefficient
+
+    def check(self) -> None:
+        positive(self, "filter_tau", "memory_s", "period_s", "noise_var")
+        for name in ("m_range", "I_range", "mu_range", "f_r_range"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo < hi:
+                raise FieldError(name, [lo, hi], "a range [low, high] with 0 <= low < high")
+        if self.m_range[0] <= 0 or self.I_range[0] <= 0:
+            bad = "m_range" if self.m_range[0] <= 0 else "I_range"
+            raise FieldError(bad, list(getattr(self, bad)), "a range of positive factors")
+
+
+@dataclass(frozen=True)
 class Enhanced:
     """The enhanced variant's parts (rtctl/enhanced.py), each switchable."""
 
@@ -122,6 +149,7 @@ class Enhanced:
     gps_k_pos: float = 0.1        # raw mode: gain on GPS position innovations per fix
     gps_k_theta: float = 0.05     # raw mode: heading correction per metre of cross-track innovation
     raw_icr_x: float = 0.37       # m, raw mode: ICR abscissa for the unmeasured skid (x_c -> a in turns)
+    adaptation: Adaptation = field(default_factory=Adaptation)
 
     def check(self) -> None:
         positive(self, "tau_pos", "tau_eps")
@@ -150,13 +178,14 @@ class Controller:
     # 1/eta1 is replaced by eta1/eta1_min^2 for |eta1| < eta1_min: continuous, odd, bounded.
     eta1_min: float = 0.2
     anti_windup: bool = True
+    anti_windup_tau: float = 0.1    # s, the window in which a sustained saturation pulls xi (controller.py)
 
     @property
     def period(self) -> float:
         return 1.0 / self.rate_hz
 
     def check(self) -> None:
-        positive(self, "d0", "sign_eps", "eta1_min")
+        positive(self, "d0", "sign_eps", "eta1_min", "anti_windup_tau")
         if not 10.0 <= self.rate_hz <= 5000.0:
             raise FieldError("rate_hz", self.rate_hz, "a rate within [10, 5000] Hz")
         if not (self.mu_hat >= 0 and self.f_r_hat >= 0):
@@ -483,7 +512,6 @@ class Scenario:
         if te is not None and self.duration_s > te + 1e-9:
             raise FieldError("duration_s", self.duration_s, f"at most the trajectory's end time {te} s")
 
-    def to_dict(self) -> dict:
     @property
     def plant_robot(self) -> Robot:
         """The robot the plant simulates: ``robot`` with ``plant.robot``'s keys replaced."""
@@ -493,6 +521,7 @@ class Scenario:
         """Both robots, for summaries and log metadata: the controller's model and the plant."""
         return {"robot": to_plain(self.robot), "plant_robot": to_plain(self.plant_robot)}
 
+    def to_dict(self) -> dict:
         d = to_plain(self)
         d.pop("base_dir", None)
         d.pop("warnings", None)

@@ -16,8 +16,9 @@ Per tick (period T, the configured rate):
    scenario diverge at t = 12 s even on soil equal to the estimates (README, "terrain
    compensation"); on the reduced plant the two are the same;
 6. each side torque is split equally over its two motors and saturated per motor;
-7. anti-windup: on a saturated tick the stabilizer's integrators are held and xi is reset to
-   the acceleration u1 that the saturated torques actually command.
+7. anti-windup: on a saturated tick the stabilizer's integrators are held; when saturation is
+   sustained (more than half of the last ``anti_windup_tau``), xi is pulled towards the
+   acceleration u1 that the saturated torques actually command.
 
 xi is integrated by forward Euler (u1 = xi_k is held over the tick by the drives' zero-order
 hold, so xi_{k+1} = xi_k + T v1_k). No clock, no I/O, no logging: the loop owns those.
@@ -70,6 +71,7 @@ class TrackingController:
         self.use_yaw = cfg.eta2_source == "yaw_rate"
         self.comp_measured = cfg.compensation == "measured"
         self.eta1_min = cfg.eta1_min
+        self.aw_k = min(1.0, self.T / cfg.anti_windup_tau)
         self.linear = cfg.stabilizer == "linear"
         self.stab = LinearStabilizer(cfg.linear) if self.linear else RobustStabilizer(cfg.robust, self.T)
         # stabilizer_state(): its state after the last step; the stabilizer's own bound method,
@@ -82,6 +84,7 @@ class TrackingController:
 
     def reset(self, xi0: float | None = None) -> None:
         self.xi = self.xi0 if xi0 is None else xi0
+        self.sat_level = 0.0
         self.stab.reset()
 
     def step(self, t: float, X: float, Y: float, th: float, vx: float, vy: float, w: float) -> ControlOutput:
@@ -132,13 +135,24 @@ class TrackingController:
         mr_s = lim if mr > lim else (-lim if mr < -lim else mr)
         saturated = ml_s != ml or mr_s != mr
         anti_windup = saturated and self.cfg.anti_windup
-        if anti_windup:
-            self.stab.hold()
-            # xi follows the acceleration the saturated torques really ask for
-            A_sat = 2.0 * (ml_s + mr_s) / self.r
-            self.xi = (A_sat - (m / d0) * eta2 * eta2 - R_x) / m + dist[0]
-        else:
-            self.xi = xi + self.T * v1
+        xi_next = xi + self.T * v1
+        if self.cfg.anti_windup:
+            # Conditional integration: a saturated tick does not move the stabilizer's integrators.
+            # xi is pulled to the acceleration the saturated torques command only as far as the
+            # saturation is sustained: sigma is the saturated share of the last anti_windup_tau
+            # seconds, and the pull max(0, 2 sigma - 1) is zero until half of that window
+            # saturated. Resetting xi on every saturated tick made noise, which saturates the
+            # steering side on scattered ticks, drift xi (each clipped tick lowers the
+            # longitudinal acceleration) until the paper's law diverged (docs/control-law.md).
+            sigma = self.sat_level = self.sat_level + self.aw_k * (float(saturated) - self.sat_level)
+            if saturated:
+                self.stab.hold()
+                pull = 2.0 * sigma - 1.0
+                if pull > 0.0:
+                    A_sat = 2.0 * (ml_s + mr_s) / self.r
+                    xi_sat = (A_sat - (m / d0) * eta2 * eta2 - R_x) / m + dist[0]
+                    xi_next += pull * (xi_sat - xi_next)
+        self.xi = xi_next
         # a new output each tick, every slot set below (no __init__: the tick's one allocation)
         self.out = out = ControlOutput.__new__(ControlOutput)
         out.motor_torque = (ml_s, mr_s, mr_s, ml_s)

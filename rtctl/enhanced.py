@@ -34,6 +34,7 @@ import collections
 import math
 
 from .config import Controller as ControllerConfig, Robot
+from .adaptation import ParameterEstimator
 from .controller import TrackingController
 from .model import resistive_forces
 
@@ -195,18 +196,29 @@ class EnhancedController:
         self.stabilizer_state = self.law.stabilizer_state     # the stabilizer's bound method
         self.pred = Predictor(cfg, cfg.period)
         self.robot, self.cfg = robot, cfg
-        self.m, self.I, self.r, self.tw, self.d0 = robot.m, robot.I, robot.r, robot.t, cfg.d0
+        self.r, self.tw, self.d0 = robot.r, robot.t, cfg.d0
+        ad = cfg.enhanced.adaptation
+        self.adapt = ParameterEstimator(robot, ad, cfg.sign_eps, cfg.mu_hat, cfg.f_r_hat, period=cfg.period) \
+            if ad.enabled else None
 
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)
         self.pred.reset()
+        if self.adapt is not None:
+            self.adapt.reset()
 
     def observe(self, t_m: float, values) -> None:
         self.pred.measure(t_m, values)
+        if self.adapt is not None:
+            self.adapt.measure(t_m, values[3], values[4], values[5])
 
     def observer_state(self):
-        """eps_hat of (21), logged with every tick."""
-        return (self.pred.eps[0], self.pred.eps[1]) if self.pred.use_observer else None
+        """eps_hat of (21), then the adapted (m, I, mu, f_r) when adapting; logged with every tick."""
+        p = self.pred
+        if self.adapt is not None:
+            return (p.eps[0], p.eps[1], *self.adapt.estimates()) if p.use_observer else \
+                (None, None, *self.adapt.estimates())
+        return (p.eps[0], p.eps[1]) if p.use_observer else None
 
     def state(self):
         return tuple(self.pred.x) if self.pred.x is not None else None
@@ -217,12 +229,17 @@ class EnhancedController:
         x = p.x
         law = self.law
         law.disturbance[0], law.disturbance[1] = p.eps
+        ad = self.adapt
+        if ad is not None:   # the law on the estimated robot and soil
+            law.m, law.I, law.mu_hat, law.fr_hat = ad.p[0], ad.p[1], ad.mu_eff, ad.f_r_eff
         out = law.step(t, *x)
+        if ad is not None:
+            ad.commanded(now, out.tau_left, out.tau_right)
         u1, u2 = out.u1 - p.eps[0], out.u2 - p.eps[1]   # what (12) was asked to realize
         if out.saturated:   # what the saturated torques realize on the model
             X, Y, th, vx, vy, w = x
             eta1, eta2 = vx, -self.d0 * w
-            m, I, d0, r = self.m, self.I, self.d0, self.r
+            m, I, d0, r = law.m, law.I, self.d0, self.r
             R_x, F_y, M_r = resistive_forces(law.k, vx, vy, w, law.mu_hat, law.fr_hat, law.eps)
             A = (out.tau_left + out.tau_right) / r
             B = (out.tau_left - out.tau_right) * self.tw / (r * d0)

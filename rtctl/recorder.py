@@ -571,7 +571,18 @@ def encode_tick(s: tuple) -> dict:
                      "stabilizer": list(s[33] or ())},
             "tau_left_raw": s[34], "tau_right_raw": s[35], "motor_torque": list(s[36] or (None,) * 4),
             "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39]),
-            **({"observer": {"eps1": s[40][0], "eps2": s[40][1]}} if len(s) > 40 and s[40] is not None else {})}
+            **_observer(s[40] if len(s) > 40 else None)}
+
+
+def _observer(obs) -> dict:
+    """The enhanced variant's estimates: eps_hat of (21), then the adapted m, I, mu, f_r;
+    a part that is absent is left out (not written as null)."""
+    if obs is None:
+        return {}
+    out = {} if obs[0] is None else {"observer": {"eps1": obs[0], "eps2": obs[1]}}
+    if len(obs) > 2:
+        out["adaptation"] = {"m": obs[2], "I": obs[3], "mu": obs[4], "f_r": obs[5]}
+    return out
 
 
 def encode_can(s: tuple) -> dict:
