@@ -2,7 +2,11 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from conftest import ROOT, SCENARIOS
+
+pytestmark = pytest.mark.process      # each test runs the CLI
 
 KEYS = {"scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
         "peak_motor_torque_nm", "saturation_fraction", "diverged"}

@@ -1,4 +1,5 @@
 """Closed-loop numbers of the paper's controller on the reduced and the full plant."""
+import functools
 import math
 
 from rtctl.config import load_scenario
@@ -7,8 +8,15 @@ from rtctl.sim import simulate
 from conftest import SCENARIOS
 
 
+@functools.lru_cache(maxsize=None)
+def _run(name, overrides, kw):
+    return simulate(load_scenario(SCENARIOS / f"{name}.yaml", list(overrides)), **dict(kw))
+
+
 def run(name, *overrides, **kw):
-    return simulate(load_scenario(SCENARIOS / f"{name}.yaml", list(overrides)), **kw)
+    """The run of a scenario with overrides, simulated once for the module (the simulation is
+    deterministic; several tests read the paper scenario's): treat the result as read-only."""
+    return _run(name, overrides, tuple(sorted(kw.items())))
 
 
 def test_reduced_plant_with_exact_soil_tracks_to_under_1mm():
@@ -74,6 +82,5 @@ def test_wire_quantization_does_not_limit_tracking():
     changes the RMS error by under 0.1 mm. (At 1 mm/s on the velocities it was 6.7 mm on soil
     equal to the estimates: the compensation's tanh(v / 0.01 m/s) amplifies a coarse vy.)"""
     for name, tol in (("paper-constant", 0.0001), ("paper", 0.0001)):
-        sc = load_scenario(SCENARIOS / f"{name}.yaml")
-        plain, wire = simulate(sc), simulate(sc, wire=True)
+        plain, wire = run(name), run(name, wire=True)
         assert abs(plain.rms_error_m - wire.rms_error_m) < tol, name

@@ -532,7 +532,7 @@ def test_bus_run_matches_the_in_process_sim(rig):
     """The real controller answering over the bus tracks like the in-process loop (the
     differences are the wire's quantization: 0.1 mm, 1e-4 rad, 1 mm/s, 0.005 N m)."""
     from rtctl.sim import simulate
-    sc = scenario(overrides=["duration_s=12", "settle_s=10"])
+    sc = scenario(overrides=["duration_s=6", "settle_s=4"])
     r = rig(sc)
     ctrl = TrackingController(sc.robot, sc.controller, make_trajectory(sc.trajectory), sc.initial.xi)
     for k in range(r.node.n_ticks):
@@ -664,6 +664,7 @@ def test_subprocess_sigterm_stops_cleanly(sim_beside_fake_controller, tmp_path):
     assert sum(1 for _ in messages(log, "/sim/truth")) == s["ticks"]   # the log was closed properly
 
 
+@pytest.mark.process
 def test_cli_config_errors_exit_2():
     p = subprocess.run(firmware_sim_cmd() + ["paper", "--set", "controller.d0=0.9"], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)

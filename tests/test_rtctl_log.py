@@ -114,6 +114,7 @@ def expected_tracking(pos, t, settle, thr=0.05):
             "settling": t[last_above + 1], "final": pos[-1]}
 
 
+@pytest.mark.process
 def test_summary_reports_the_known_numbers(run):
     out = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"], "--json"],
                          capture_output=True, text=True, check=True)
@@ -158,6 +159,7 @@ def test_summary_reports_the_known_numbers(run):
     assert s["tracking_truth"] is None
 
 
+@pytest.mark.process
 def test_summary_against_truth_and_settle_override(run):
     s = summarize(run["path"], truth=run["truth"], settle=1.0, threshold=0.1)
     tt = s["tracking_truth"]
@@ -232,6 +234,7 @@ def test_candump_export_reads_back(run):
 
 
 @pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils log2asc not installed (apt-get install can-utils)")
+@pytest.mark.process
 def test_candump_export_converts_with_log2asc(run):
     log = run["dir"] / "can2.log"
     asc = run["dir"] / "can2.asc"
@@ -316,6 +319,7 @@ def test_bad_input_exits_2_with_one_line(bad_files, kind, cmd, tmp_path, capsys)
     assert err.startswith("rtctl-log: error: ") and "\n" not in err and "Traceback" not in err
 
 
+@pytest.mark.process
 def test_bad_input_through_the_console_script(bad_files):
     for kind, needle in (("garbage", "not an MCAP file"), ("empty", "empty file"), ("foreign", "foreign MCAP"),
                          ("header_cut", "truncated beyond repair")):

@@ -47,6 +47,7 @@ def test_smoke_spec_parses(smoke):
                                 "sensors.estimates.Y.peak=0.1", "controller.variant=enhanced")
 
 
+@pytest.mark.process
 def test_convenience_axes_reach_the_scenario(tmp_path):
     p = spec(tmp_path, set={"duration_s": 20, "rate_hz": 200}, axes={
         "noise_peak_m": [0.05], "soil_scale": [0.8], "seed": [2], "trajectory": [str(CONFIG / "trajectories" / "circle.yaml")],
@@ -86,6 +87,7 @@ def test_spec_errors_name_file_key_and_expectation(tmp_path, body, where, expect
     assert msg.startswith(str(p)) and f": {where}: " in msg and expected in msg, msg
 
 
+@pytest.mark.process
 def test_unknown_scenario_key_is_a_spec_error_before_any_run(tmp_path):
     p = spec(tmp_path, axes={"delay_s": [0], "sensors.estimates.dlay_s": [0.1]})
     s = sw.load_sweep(p)             # the spec itself is well formed ...
@@ -112,6 +114,7 @@ def test_random_sampling_is_reproducible(tmp_path):
     assert {v["variant"] for v in vals} == {"paper", "enhanced"}
 
 
+@pytest.mark.process
 def test_rows_are_the_scenario_summaries(smoke, local_rows):
     s, pts = smoke
     assert [r["index"] for r in local_rows] == list(range(8))
@@ -122,6 +125,7 @@ def test_rows_are_the_scenario_summaries(smoke, local_rows):
     assert any(r["diverged"] for r in local_rows) and math.isinf(next(r for r in local_rows if r["diverged"])["rms_error_m"])
 
 
+@pytest.mark.process
 def test_dask_cluster_gives_the_local_table(smoke, local_rows, monkeypatch):
     distributed = pytest.importorskip("distributed")
     s, pts = smoke
@@ -142,6 +146,7 @@ def png_size(path):
     return struct.unpack(">II", data[16:24])
 
 
+@pytest.mark.process
 def test_outputs(smoke, local_rows, tmp_path):
     s, _ = smoke
     summary = sw.write_outputs(s, local_rows, tmp_path, wall_s=1.0)
@@ -162,6 +167,7 @@ def test_outputs(smoke, local_rows, tmp_path):
     assert summary["points"] == 8 and summary["failed"] == 0 and len(summary["cells"]) == 8
 
 
+@pytest.mark.process
 def test_cli_json_and_table(tmp_path):
     def cli(*args):
         return subprocess.run([sys.executable, "-m", "rtctl.cli.main", "sweep", str(SMOKE),
