@@ -20,8 +20,43 @@ from .trajectory import make_trajectory
 # the fields of SimResult.summary(), in order (also the sweep's result columns)
 SUMMARY_KEYS = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
                 "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks", "off_terrain_s",
-                "peak_per_motor_nm", "torque_step_rms_nm")
+                "peak_per_motor_nm", "torque_step_rms_nm", "torque_hp_rms_nm")
 DIVERGED_M = 5.0  # a D error beyond this ends the run as diverged
+TORQUE_HP_HZ = 0.5  # torque_hp_rms_nm: the corner of its high-pass (slow reversals count, a steady torque not)
+
+
+class SideTorqueHighPass:
+    """torque_hp_rms_nm: each side torque through a first-order high-pass at ``fc`` Hz
+    (y = a (y + x - x_prev), a = tau / (tau + T)), the RMS of its output over the ticks from
+    ``settle_s``, the mean over the two sides. Started on the first tick's torque, so a constant
+    torque reads 0 and the zero-torque wait before the first estimate has decayed (tau = 0.32 s)
+    by settle_s. Sees what the tick-to-tick step misses: a +-70 N m swing at 1.5 Hz reads
+    70 / sqrt(2) * 1.5 / hypot(1.5, 0.5) = 47 N m, its steps at 500 Hz ~ 1 N m."""
+
+    __slots__ = ("a", "settle", "x0", "x1", "y0", "y1", "sq0", "sq1", "n")
+
+    def __init__(self, period: float, settle_s: float, fc: float = TORQUE_HP_HZ):
+        tau = 1.0 / (2.0 * math.pi * fc)
+        self.a, self.settle = tau / (tau + period), settle_s - 1e-12
+        self.x0 = self.x1 = None
+        self.y0 = self.y1 = self.sq0 = self.sq1 = 0.0
+        self.n = 0
+
+    def update(self, t: float, left: float, right: float) -> None:
+        if self.x0 is not None:
+            a = self.a
+            self.y0 = a * (self.y0 + left - self.x0)
+            self.y1 = a * (self.y1 + right - self.x1)
+        self.x0, self.x1 = left, right
+        if t >= self.settle:
+            self.sq0 += self.y0 * self.y0
+            self.sq1 += self.y1 * self.y1
+            self.n += 1
+
+    def value(self) -> float:
+        if not self.n:
+            return math.nan
+        return 0.5 * (math.sqrt(self.sq0 / self.n) + math.sqrt(self.sq1 / self.n))
 
 
 @dataclass
@@ -45,6 +80,8 @@ class SimResult:
     peak_per_motor_nm: list = field(default_factory=list)
     # chatter measure: RMS of the tick-to-tick change of a motor torque after settle_s (N m)
     torque_step_rms_nm: float = math.nan
+    # slow reversals: RMS of each side torque above TORQUE_HP_HZ after settle_s, mean of the two (N m)
+    torque_hp_rms_nm: float = math.nan
 
     def summary(self) -> dict:
         return {k: getattr(self, k) for k in SUMMARY_KEYS}
@@ -87,6 +124,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
     prev_torque = None
     zero = [0.0, 0.0, 0.0, 0.0]
     chatter_sq, chatter_n = 0.0, 0
+    hp = SideTorqueHighPass(T, settle)
     for k in range(n):
         t = k * T
         x = plant.full_state()
@@ -129,6 +167,7 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
                 chatter_sq += d * d
             chatter_n += 2
         prev_torque = (mt[0], mt[1])
+        hp.update(t, mt[0], mt[1])
         if recorder is not None and out is not None:
             recorder.tick(t, k, out, est, x, ctrl.stabilizer_state(), plant, ctrl.observer_state())
         if keep_path:
@@ -145,4 +184,5 @@ def simulate(scenario: Scenario, recorder=None, keep_path: bool = False, wire: b
         max_error_m=e_max if not diverged else math.inf, final_error_m=e if not diverged else math.inf,
         peak_motor_torque_nm=max(peak), saturation_fraction=sat / max(ticks, 1), diverged=diverged,
         ticks=ticks, off_terrain_s=off_terrain * T, t=ts, error=errs, path=path, peak_per_motor_nm=peak,
-        torque_step_rms_nm=math.sqrt(chatter_sq / chatter_n) if chatter_n else math.nan)
+        torque_step_rms_nm=math.sqrt(chatter_sq / chatter_n) if chatter_n else math.nan,
+        torque_hp_rms_nm=hp.value())

@@ -181,3 +181,35 @@ def test_cli_json_and_table(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout == (tmp_path / "b" / "table.md").read_text() == (tmp_path / "a" / "table.md").read_text()
     assert not list((tmp_path / "b").glob("*.png"))
+
+
+# -- torque_hp_rms_nm: slow torque reversals -----------------------------------------------------
+
+def hp_rms(signal, period=0.002, duration=20.0, settle=10.0):
+    from rtctl.sim import SideTorqueHighPass
+    hp = SideTorqueHighPass(period, settle)
+    for k in range(int(round(duration / period))):
+        t = k * period
+        hp.update(t, *signal(t))
+    return hp.value()
+
+
+def test_torque_high_pass_sees_a_slow_swing_and_not_a_steady_torque():
+    swing = lambda t: (70 * math.sin(2 * math.pi * 1.5 * t), -70 * math.sin(2 * math.pi * 1.5 * t))
+    expected = 70 / math.sqrt(2) * 1.5 / math.hypot(1.5, 0.5)      # the first-order high-pass's gain at 1.5 Hz
+    assert hp_rms(swing) == pytest.approx(expected, rel=0.01)
+    assert hp_rms(lambda t: (80.0, -35.0)) < 1e-9                   # a constant torque: nothing
+    tau = 1 / (2 * math.pi * 0.5)
+    assert hp_rms(lambda t: (80.0 + 5 * t, 0.0)) == pytest.approx(5 * tau / 2, rel=0.01)   # a ramp: slope x tau, one side
+    assert hp_rms(lambda t: (70 * math.sin(2 * math.pi * 0.05 * t), 0.0)) < 0.1 * 70 / math.sqrt(2) / 2
+    # one side only: the mean of the two sides' RMS
+    assert hp_rms(lambda t: (swing(t)[0], 0.0)) == pytest.approx(expected / 2, rel=0.01)
+    assert math.isnan(hp_rms(swing, duration=5.0))                  # nothing after settle_s
+
+
+def test_torque_high_pass_reads_the_paper_variants_s_bend_swings():
+    from rtctl.sim import simulate
+    r = simulate(load_scenario(SCENARIOS / "paper.yaml", ["controller.variant=paper"]))
+    assert not r.diverged and "torque_hp_rms_nm" in r.summary()
+    # a swing of tens of N m at about 1.5 Hz: tick-to-tick steps of ~2 N m, tens of N m above 0.5 Hz
+    assert r.torque_step_rms_nm < 5 and r.torque_hp_rms_nm > 20 and r.torque_hp_rms_nm > 8 * r.torque_step_rms_nm
