@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import threading
 import time
 
 CLOCK_MONOTONIC = 1
@@ -72,36 +71,24 @@ MONOTONIC = MonotonicClock()
 
 class ManualClock:
     """A simulated clock: ``now_ns`` stays where it is until ``sleep_until_ns`` moves it to the
-    deadline (never back) or ``advance`` / ``set`` moves it. Threads may read it while one
-    thread moves it; ``wait_until(t)`` lets another thread block until it got there."""
+    deadline (never back) or ``advance`` / ``set`` moves it. Other threads may read it while
+    one thread moves it (an int attribute: each read is whole)."""
 
     def __init__(self, start_ns: int = 0):
         self._t = int(start_ns)
-        self._moved = threading.Condition()
-        self.sleeps = 0                 # sleep_until_ns calls
 
     def now_ns(self) -> int:
         return self._t
 
     def sleep_until_ns(self, t_ns: int) -> None:
-        self.sleeps += 1
-        if t_ns > self._t:
-            self.set(t_ns)
+        self.set(t_ns)
 
     def advance(self, dt_ns: int) -> None:
         self.set(self._t + int(dt_ns))
 
     def set(self, t_ns: int) -> None:
-        with self._moved:
-            if t_ns > self._t:
-                self._t = int(t_ns)
-            self._moved.notify_all()
-
-    def wait_until(self, t_ns: int, timeout_s: float) -> bool:
-        """Block (another thread) until the clock reached ``t_ns``; False after ``timeout_s`` of
-        wall time (a bound for a failing test, not a measured quantity)."""
-        with self._moved:
-            return self._moved.wait_for(lambda: self._t >= t_ns, timeout_s)
+        if t_ns > self._t:
+            self._t = int(t_ns)
 
     def __repr__(self) -> str:
         return f"ManualClock({self._t})"
