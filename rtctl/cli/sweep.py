@@ -55,7 +55,7 @@ def run(args) -> int:
         pts = sw.points(spec)
         if args.dry_run:
             for p in pts:
-                print(p.index, " ".join(f"--set {o}" for o in p.overrides))
+                print(p.index, *([p.scenario] if spec.scenario_files else []), " ".join(f"--set {o}" for o in p.overrides))
             return 0
         warnings = sw.preflight(spec)
     except ConfigError as exc:
@@ -65,7 +65,7 @@ def run(args) -> int:
         print(f"error: --workers {args.workers}: expected at least 1", file=sys.stderr)
         return 2
     for w in warnings:
-        print(f"warning: {w} (every point)", file=sys.stderr)
+        print(f"warning: {w}", file=sys.stderr)
     progress = Progress(len(pts), args.progress or sys.stderr.isatty())
     t0 = time.perf_counter()
     try:
