@@ -290,6 +290,11 @@ def load_sweep(path: str | Path, extra: list[str] | tuple[str, ...] = ()) -> Swe
             raise error(sources, "heatmap.value", hm.value, "a summary field: " + ", ".join(NUMERIC))
         if hm.by is not None and next(a for a in axes if a.name == hm.by).low is not None:
             raise error(sources, "heatmap.by", hm.by, "an axis with a list of values (not a range)")
+        for k in ("x", "y"):
+            a = next(a for a in axes if a.name == getattr(hm, k))
+            if spec.mode == "random" and a.low is None and not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in a.values):
+                raise error(sources, f"heatmap.{k}", a.name, "a numeric axis (a random sweep plots and bands x and y)")
         if hm.bins and (spec.mode != "random" or len(hm.bins) < 2 or list(hm.bins) != sorted(set(hm.bins))):
             raise error(sources, "heatmap.bins", list(hm.bins), "at least two increasing band edges of x (mode: random)")
     return Sweep(spec.name or path.stem, str(path), scenario, spec.mode, spec.samples, spec.seed,

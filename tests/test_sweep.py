@@ -303,6 +303,12 @@ def test_cross_runs_every_draw_with_each_value_and_cycle_balances(tmp_path):
         with pytest.raises(ConfigError) as err:
             sw.load_sweep(spec(tmp_path, "bad", **{**body, "scenario": str(SCENARIOS / "paper.yaml")}, **extra))
         assert f": {where}: " in str(err.value) and expected in str(err.value), str(err.value)
+    with pytest.raises(ConfigError, match=r": heatmap\.x: 'scenario': expected a numeric axis"):
+        sw.load_sweep(spec(tmp_path, "hm", **body, cycle={"scenario": ["paper", "circle"]},
+                           heatmap={"x": "scenario", "y": "delay_s"}))
+    with pytest.raises(ConfigError, match=r": heatmap\.bins: \[0\.1, 0\.0\]: expected at least two increasing"):
+        sw.load_sweep(spec(tmp_path, "hm", **body, cycle={"scenario": ["paper", "circle"]},
+                           heatmap={"x": "delay_s", "y": "plant_mass_scale", "bins": [0.1, 0.0]}))
     with pytest.raises(ConfigError, match=r": cross: .*no cross/cycle with mode: grid"):
         sw.load_sweep(spec(tmp_path, "grid", axes={"delay_s": [0.0]}, cross={"variant": ["paper"]}))
 
