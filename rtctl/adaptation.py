@@ -62,6 +62,7 @@ class ParameterEstimator:
         self.P = [[self.P0[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
         self.f = None                 # filter states, set by the first measurement
         self.t_last = None
+        self.t_start = 0.0
         self.t_update = -math.inf
         self.updates = 0
         self.torques.clear()
@@ -113,6 +114,7 @@ class ParameterEstimator:
         if self.f is None or self.t_last is None or t_m <= self.t_last:
             if self.f is None:
                 self.f = list(raw)
+                self.t_start = t_m
             self.t_last = t_m
             return
         dt = t_m - self.t_last
@@ -121,7 +123,11 @@ class ParameterEstimator:
         f = self.f
         for i in range(11):
             f[i] += k * (raw[i] - f[i])
-        if t_m - self.t_update < self.cfg.period_s or abs(vx) < self.cfg.min_speed:
+        # The filters start at the first sample as if the robot had been in steady state; until
+        # that start has faded (five filter time constants) the filtered accelerations and
+        # forces do not match, and an update would learn the mismatch.
+        if t_m - self.t_update < self.cfg.period_s or abs(vx) < self.cfg.min_speed or \
+                t_m - self.t_start < 5.0 * self.tau:
             return
         self.t_update = t_m
         tau = self.tau

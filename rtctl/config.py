@@ -140,7 +140,9 @@ class Enhanced:
     predictor: bool = True        # delay compensation: predict the state to now
     observer: bool = True         # disturbance observer on eps of (21)
     tau_pos: float = 1.0          # s, position filter time constant (noisy positions)
-    k_vel: float = 1.0            # gain on velocity innovations of state estimates
+    k_vel: float = 1.0            # gain on velocity innovations of state estimates ...
+    k_vel_fresh: float = 0.5      # ... and of those fresher than fresh_age_s
+    fresh_age_s: float = 0.09     # s; fresher estimates also feed the adaptation's m, I, mu, f_r to the law
     k_theta: float = 1.0          # gain on heading innovations of state estimates
     tau_eps: float = 0.1          # s, disturbance observer time constant ...
     eps_delay_factor: float = 1.0  # ... at least this many times the measurement's age
@@ -153,7 +155,8 @@ class Enhanced:
 
     def check(self) -> None:
         positive(self, "tau_pos", "tau_eps")
-        for k in ("k_vel", "k_theta", "gyro_k", "wheel_k", "gps_k_pos", "gps_k_theta"):
+        positive(self, "fresh_age_s")
+        for k in ("k_vel", "k_vel_fresh", "k_theta", "gyro_k", "wheel_k", "gps_k_pos", "gps_k_theta"):
             if not 0 <= getattr(self, k) <= 1:
                 raise FieldError(k, getattr(self, k), "a gain in [0, 1]")
 

@@ -56,6 +56,7 @@ class Predictor:
         self.T, self.d0 = period, cfg.d0
         self.k_pos = min(1.0, period / e.tau_pos)
         self.k_vel, self.k_theta = e.k_vel, e.k_theta
+        self.k_vel_fresh, self.fresh_age_s = e.k_vel_fresh, e.fresh_age_s
         self.tau_eps = e.tau_eps
         self.eps_delay_factor = e.eps_delay_factor
         self.use_observer = e.observer
@@ -126,7 +127,11 @@ class Predictor:
         past = self._past(t_m)
         nu = [y[i] - past[i] for i in range(6)]
         nu[2] = (nu[2] + math.pi) % (2 * math.pi) - math.pi
-        kp, kv, kt = self.k_pos, self.k_vel, self.k_theta
+        # A fresh measurement's velocities are blended with the model's (they carry the skid's
+        # fast dynamics, which the model smooths); an old one's are taken whole, since the model
+        # has run open loop for the whole age (a blend there made 100 ms diverge).
+        kv = self.k_vel_fresh if self.t - t_m <= self.fresh_age_s else self.k_vel
+        kp, kt = self.k_pos, self.k_theta
         dvx, dvy, dw = kv * nu[3], kv * nu[4], kv * nu[5]
         c, s = math.cos(past[2]), math.sin(past[2])
         # A velocity corrected at t_m moves the pose from t_m on.
@@ -200,6 +205,7 @@ class EnhancedController:
         ad = cfg.enhanced.adaptation
         self.adapt = ParameterEstimator(robot, ad, cfg.sign_eps, cfg.mu_hat, cfg.f_r_hat, period=cfg.period) \
             if ad.enabled else None
+        self.t_meas = -math.inf
 
     def reset(self, xi0=None) -> None:
         self.law.reset(xi0)
@@ -208,6 +214,7 @@ class EnhancedController:
             self.adapt.reset()
 
     def observe(self, t_m: float, values) -> None:
+        self.t_meas = t_m
         self.pred.measure(t_m, values)
         if self.adapt is not None:
             self.adapt.measure(t_m, values[3], values[4], values[5])
@@ -230,8 +237,13 @@ class EnhancedController:
         law = self.law
         law.disturbance[0], law.disturbance[1] = p.eps
         ad = self.adapt
-        if ad is not None:   # the law on the estimated robot and soil
+        # the law on the estimated robot and soil, while the estimates are fresh enough: fed
+        # through estimates older than fresh_age_s, the changing model made the delayed loop
+        # run away in the S-bend (docs/enhanced.md), so the law keeps the configured model
+        if ad is not None and now - self.t_meas <= self.cfg.enhanced.fresh_age_s:
             law.m, law.I, law.mu_hat, law.fr_hat = ad.p[0], ad.p[1], ad.mu_eff, ad.f_r_eff
+        elif ad is not None:
+            law.m, law.I, law.mu_hat, law.fr_hat = self.robot.m, self.robot.I, self.cfg.mu_hat, self.cfg.f_r_hat
         out = law.step(t, *x)
         if ad is not None:
             ad.commanded(now, out.tau_left, out.tau_right)
