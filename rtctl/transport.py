@@ -13,14 +13,13 @@ Shared by the controller (:class:`rtctl.node.ControllerNode`), the simulator
 3. :meth:`Transport.feed` -- the set assembler the node gave (estimates for the controller, torque
    sets for the drives): a complete, consistent set or None.
 
-A node calls the three itself (it records between them: a received frame before it is checked,
-a reject after); :meth:`recv` chains them for a peer that only wants the valid frames.
+A node calls the three itself, on the frames its loop takes off the bus (it records between
+them: a received frame before it is checked, a reject after).
 :meth:`send_frames` sends (ID, bytes) frames through one reusable ``can.Message`` per ID carrying
 the echo filter's mark; a failed send is returned, not raised (each node decides what it means). Nothing here reads a clock or logs.
 """
 from __future__ import annotations
 
-import time
 from typing import Iterable
 
 import can
@@ -68,19 +67,6 @@ class Transport:
     def feed(self, name: str, values: tuple):
         """A valid frame into the node's set assembler: the completed set or None."""
         return self.assembler.feed(name, values)
-
-    def recv(self, timeout: float | None = 0.0) -> tuple[str, tuple] | None:
-        """The next valid, admitted frame as ``(name, values)``, or None after ``timeout`` s."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            msg = self.bus.recv(left)
-            if msg is None:
-                return None
-            if self.admit(msg):
-                r = self.check(msg)
-                if r is not None:
-                    return r
 
     # -- send
     def send_frames(self, frames: Iterable[tuple[int, bytes]]) -> Exception | None:

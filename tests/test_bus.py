@@ -9,6 +9,7 @@ import pytest
 
 from rtctl.can.bus import HOST_LOCAL_GROUP, BusConfig, BusConfigError, EchoFilter, make_bus
 from rtctl.transport import Transport, open_transport
+from peers import recv_valid
 from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, TorqueAssembler
 
 from conftest import free_udp_port, unique_group
@@ -113,16 +114,16 @@ def test_virtual_round_trip_tick_and_estimate(codec):
         ta, ea = TorqueAssembler(codec), EstimateAssembler(codec)
         torque_set = status = None
         for _ in range(5):
-            name, values = fw.recv(TIMEOUT)
+            name, values = recv_valid(fw, TIMEOUT)
             torque_set = ta.feed(name, values) or torque_set
             status = values if name == "CtrlStatus" else status
         assert torque_set.tick == 42 and torque_set.torque == pytest.approx((10, -20, 30, -40))
         assert status == (ControllerState.RUNNING, 0, 42, 0)
         est = None
         for _ in range(4):
-            est = ea.feed(*ctrl.recv(TIMEOUT)) or est
+            est = ea.feed(*recv_valid(ctrl, TIMEOUT)) or est
         assert est.seq == 9 and (est.x, est.y) == pytest.approx((3.0, 4.0))
-        assert fw.recv(0.05) is None and ctrl.recv(0.05) is None
+        assert recv_valid(fw, 0.05) is None and recv_valid(ctrl, 0.05) is None
         assert sum(fw.validator.rejects.values()) == 0 and sum(ctrl.validator.rejects.values()) == 0
     finally:
         ctrl.shutdown()
@@ -140,22 +141,22 @@ def test_udp_multicast_round_trip_with_own_echo_filtered(codec):
         assert a.echo is not None and b.echo is not None
         frames = a.tx.tick_frames(7, (1.0, 2.0, 3.0, 4.0), ControllerState.RUNNING)
         a.send_frames(frames)
-        got = [b.recv(TIMEOUT) for _ in range(5)]
+        got = [recv_valid(b, TIMEOUT) for _ in range(5)]
         assert [n for n, _ in got] == ["TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4", "CtrlStatus"]
         assert [v[2] for _, v in got[:4]] == pytest.approx([1.0, 2.0, 3.0, 4.0])
 
         b.send_frames((b.tx.frame("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7)),))
-        name, values = a.recv(TIMEOUT)  # a's own five frames never reach it: the kernel dropped them
+        name, values = recv_valid(a, TIMEOUT)  # a's own five frames never reach it: the kernel dropped them
         assert name == "DriveStatus" and values[-1] == 7
         assert a.echo.mark != b.echo.mark and a.echo.mark and b.echo.mark
-        assert b.recv(0.2) is None and a.recv(0.2) is None
+        assert recv_valid(b, 0.2) is None and recv_valid(a, 0.2) is None
         assert a.echo.echoes == 0 and b.echo.echoes == 0   # nothing was left for the (id, data) filter
         # a frame without the mark (as if python-can's datagram changed): that filter drops its echo
         cid, data = a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 8, 0))
         a.echo.sent(cid, data)
         a.bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
-        assert a.recv(0.2) is None and a.echo.echoes == 1
-        assert b.recv(TIMEOUT)[0] == "CtrlStatus"       # and the others get it
+        assert recv_valid(a, 0.2) is None and a.echo.echoes == 1
+        assert recv_valid(b, TIMEOUT)[0] == "CtrlStatus"       # and the others get it
         for node in (a, b):
             assert sum(node.validator.rejects.values()) == 0  # echoes are not rejects
             assert node.foreign_own_id == 0
@@ -179,7 +180,7 @@ def test_udp_multicast_marks_differ_though_both_processes_seeded_random_alike(co
         a, b = nodes
         assert a.echo.mark and b.echo.mark and a.echo.mark != b.echo.mark
         a.send_frames((a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0)),))
-        assert b.recv(TIMEOUT)[0] == "CtrlStatus"   # b drops only its own
+        assert recv_valid(b, TIMEOUT)[0] == "CtrlStatus"   # b drops only its own
     finally:
         for n in nodes:
             n.shutdown()
@@ -195,7 +196,7 @@ def test_udp_multicast_second_sender_of_our_id_is_flagged(codec):
     try:
         a.send_frames((a.tx.frame("CtrlStatus", (ControllerState.RUNNING, 0, 1, 0)),))
         b.send_frames((b.tx.frame("CtrlStatus", (ControllerState.FAULT, 3, 9, 0)),))  # misconfigured: same ID as a
-        assert a.recv(0.5) is None
+        assert recv_valid(a, 0.5) is None
         assert a.echo.echoes == 0 and a.foreign_own_id == 1    # its own echo: dropped by the kernel
     finally:
         a.shutdown()
@@ -215,8 +216,8 @@ def test_can_node_skips_and_counts_rejects(codec):
                     can.Message(arbitration_id=fid, data=data, is_extended_id=False),
                     can.Message(arbitration_id=fid, data=data, is_extended_id=False)]:
             raw.send(msg)
-        assert node.recv(TIMEOUT) == ("Sync", (5, 0.002))
-        assert node.recv(0.05) is None
+        assert recv_valid(node, TIMEOUT) == ("Sync", (5, 0.002))
+        assert recv_valid(node, 0.05) is None
         assert node.validator.rejects == {"unknown_id": 1, "wrong_length": 1, "bad_crc": 1,
                                           "out_of_range": 0, "repeated_counter": 1,
                                           "counter_jump": 0, "bad_frame_type": 1}

@@ -22,6 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from conftest import ROOT, SCENARIOS, free_udp_port, unique_group
+from peers import recv_valid
 from firmware_sim.node import FirmwareNode, run_lockstep, run_realtime, wait_answer
 from rtctl.can.bus import BusConfig
 from rtctl.can.codec import (Codec, ControllerState, DriveFault, DriveStatus, EStopSource, EstimateAssembler,
@@ -68,7 +69,7 @@ class Rig:
         """Valid frames the controller has received so far, as (name, values); estimates fed
         to ``self.est``."""
         out = []
-        while (r := self.ctl.recv(0.0)) is not None:
+        while (r := recv_valid(self.ctl, 0.0)) is not None:
             out.append(r)
             if r[0].startswith("Estimate"):
                 self.est.feed(*r)
@@ -288,7 +289,7 @@ def test_lockstep_timeouts_end_the_run(rig):
     def answer_five():   # the controller answers ticks 0..4, then dies
         k = 0
         while k < 5 and not done.is_set():
-            m = r.ctl.recv(0.05)
+            m = recv_valid(r.ctl, 0.05)
             if m and m[0] == "Sync":
                 r.answer(m[1][0])
                 k += 1
@@ -503,7 +504,7 @@ def test_realtime_loop_paces_and_trips_the_watchdog(rig):
     def controller():        # answers each estimate set with the next tick, then goes quiet
         k = 0
         while not stop.is_set() and k < quiet_after:
-            m = r.ctl.recv(0.05)
+            m = recv_valid(r.ctl, 0.05)
             if m and m[0] == "EstimateTime":
                 r.answer(k)
                 sent.append(time.monotonic())
@@ -594,7 +595,7 @@ class FakeController(threading.Thread):
 
     def run(self):
         while not self.stop.is_set():
-            m = self.node.recv(0.05)
+            m = recv_valid(self.node, 0.05)
             if m and m[0] == "Sync" and (self.limit is None or self.answered < self.limit):
                 self.node.send_frames(self.node.tx.tick_frames(m[1][0], (10.0,) * 4, ControllerState.RUNNING))
                 self.answered += 1

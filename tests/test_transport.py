@@ -12,6 +12,7 @@ from rtctl.can.bus import EchoFilter
 from rtctl.can.codec import Codec, ControllerState, DriveFault, TorqueSet
 from rtctl.config import Event
 from rtctl.transport import Transport
+from peers import recv_valid
 
 CODEC = Codec.from_dbc()
 _chan = itertools.count()
@@ -39,7 +40,7 @@ def test_the_python_echo_filter_drops_our_frames_once_and_a_second_sender_of_our
     other = Transport(peer, CODEC)
     other.send_frames(other.tx.tick_frames(9, (0.0,) * 4, ControllerState.RUNNING)[:1])   # foreign TorqueCmd1
     other.send_frames((other.tx.frame("Sync", (4, 0.002)),))
-    assert t.recv(1.0) == ("Sync", (4, 0.002))
+    assert recv_valid(t, 1.0) == ("Sync", (4, 0.002))
     assert t.echo.echoes == 5 and t.foreign_own_id == 1 and t.validator.accepted == 1
     assert sum(t.validator.rejects.values()) == 0
 
