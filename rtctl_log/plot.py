@@ -3,7 +3,10 @@
 fig6: position and velocity errors vs time; fig7: acceleration error and torques;
 fig8: path of D and the reference over the terrain map (mu as grey levels from the
 ``terrain.json`` attachment) with stroboscopic robot outlines; timing: histograms of wake
-lateness and compute time (only when the log has them, i.e. not for simulations).
+lateness and compute time (only when the log has them, i.e. not for simulations);
+adaptation: the enhanced variant's estimates of m, I, mu, f_r against the plant's true values
+(only when the ticks carry ``adaptation``; the truth when the log has it, see
+:func:`load_truth`).
 Figures are built on ``matplotlib.figure.Figure`` (Agg, no pyplot state) and returned, so the
 tests can count axes; every PNG is FIGSIZE * DPI pixels.
 """
@@ -31,17 +34,22 @@ _FIELDS = {  # column -> path in rtctl.Tick
     "rx": ("ref", "x"), "ry": ("ref", "y"), "X": ("estimate", "X"), "Y": ("estimate", "Y"),
     "theta": ("estimate", "theta"), "tl": ("tau_left_raw",), "tr": ("tau_right_raw",),
     "wake": ("wake_lateness_s",), "compute": ("compute_s",),
+    "am": ("adaptation", "m"), "aI": ("adaptation", "I"), "amu": ("adaptation", "mu"), "afr": ("adaptation", "f_r"),
 }
+ADAPTED = (("am", "m", "mass m [kg]"), ("aI", "I", "yaw inertia I [kg m$^2$]"),
+           ("amu", "mu", r"lateral friction $\mu$"), ("afr", "f_r", "rolling resistance $f_r$"))
 
 
 def add_arguments(p) -> None:
     p.add_argument("file")
     p.add_argument("-o", "--outdir", required=True, metavar="DIR", help="directory for the PNG files")
     p.add_argument("--strobe", type=float, metavar="S", help="seconds between robot outlines in fig8 (default: about 12 outlines)")
+    p.add_argument("--truth", metavar="SIMLOG", help="simulator log (firmware-sim --log) with the plant's truth for the "
+                   "adaptation figure (used automatically if FILE has /sim/truth)")
 
 
 def run(args) -> int:
-    for path, _ in plot(args.file, args.outdir, strobe=args.strobe):
+    for path, _ in plot(args.file, args.outdir, strobe=args.strobe, truth=args.truth):
         print(path)
     return 0
 
@@ -61,13 +69,13 @@ def load(path: str) -> dict:
     app = dict(zip(cols.names, cols.append))
     items = [(app[k], p) for k, p in _FIELDS.items()]
     m_app = [app[f"m{i}"] for i in range(4)]
-    truth_t, truth = array("d"), Columns(("zx", "zy"))
+    truth_t, truth = array("d"), Columns(("zx", "zy", "mu", "f_r"))
     for topic, t_ns, data in log.messages(["/rtctl/tick", "/sim/truth"]):
         d = loads(data)
         if topic == "/sim/truth":
             truth_t.append(d["t"])
-            truth.append[0](_get(d, ("zx",)))
-            truth.append[1](_get(d, ("zy",)))
+            for a, k in zip(truth.append, ("zx", "zy", "mu", "f_r")):
+                a(_get(d, (k,)))
             continue
         for a, p in items:
             a(_get(d, p))
@@ -87,6 +95,37 @@ def load(path: str) -> dict:
     terrain = log.attachment("terrain.json")
     out["terrain"] = json.loads(terrain) if terrain else None
     out["title"] = f"{Path(path).name}  {meta.get('source', '')} {meta.get('scenario', '')}".strip()
+    out["plant_robot"] = _plant_robot(meta) if out["truth_t"].size else None
+    return out
+
+
+def _plant_robot(meta: dict) -> dict | None:
+    """The metadata's ``plant_robot`` (a JSON string), or None."""
+    try:
+        robot = json.loads(meta["plant_robot"])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return robot if isinstance(robot, dict) else None
+
+
+def load_truth(path: str) -> dict:
+    """The plant's true values from a log written where the plant ran (``rtctl sim --log``,
+    ``firmware-sim --log``): the soil's mu and f_r under G from /sim/truth, the plant robot's m
+    and I from the metadata's ``plant_robot``. A controller's own log (``rtctl run``) has no
+    /sim/truth, and its ``plant_robot`` is only what its scenario said: no truth there."""
+    log = open_log(path)
+    t, cols = array("d"), Columns(("mu", "f_r"))
+    for _, _, data in log.messages(["/sim/truth"]):
+        d = loads(data)
+        t.append(d["t"])
+        for a, k in zip(cols.append, ("mu", "f_r")):
+            a(_get(d, (k,)))
+    log.check_ours()
+    if not len(t):
+        raise LogError(f"{path}: no /sim/truth records (a simulator's log carries the plant's truth)")
+    out = {f"truth_{k}": v for k, v in cols.arrays().items()}
+    out["truth_t"] = np.frombuffer(t)
+    out["plant_robot"] = _plant_robot(log.rtctl_meta())
     return out
 
 
@@ -218,13 +257,47 @@ def fig_timing(d: dict):
     return fig
 
 
-def plot(path: str, outdir: str, strobe: float | None = None) -> list[tuple[str, object]]:
-    """Write the PNGs; returns ``[(png path, Figure)]``."""
+def fig_adaptation(d: dict, truth: dict | None = None):
+    """The adapted m, I, mu, f_r vs time (4 axes), each with the plant's true value where it is
+    known (``truth``: :func:`load_truth` of another log, else the log's own truth); None when
+    the ticks carry no estimates (the paper variant, adaptation off)."""
+    if not any(np.isfinite(d[k]).any() for k, _, _ in ADAPTED):
+        return None
+    truth = truth or d
+    fig = _figure()
+    axes = fig.subplots(2, 2, sharex=True).ravel()
+    t = _dec(d, "t")[0]
+    robot = truth.get("plant_robot") or {}
+    tt = truth.get("truth_t", np.zeros(0))
+    if tt.size:   # the plant reports mu = f_r = 0 until its first step (the first record): not a soil
+        soil = (truth["truth_mu"] != 0) | (truth["truth_f_r"] != 0)
+        truth = {**truth, "truth_mu": truth["truth_mu"][soil], "truth_f_r": truth["truth_f_r"][soil]}
+        tt = tt[soil]
+    step = max(1, math.ceil(tt.size / MAX_POINTS))
+    for ax, (col, name, label) in zip(axes, ADAPTED):
+        ax.plot(t, _dec(d, col)[0], lw=1.0, label="estimate")
+        if name in ("m", "I") and isinstance(robot.get(name), (int, float)):
+            ax.axhline(float(robot[name]), color="k", ls="--", lw=1.0, label=f"plant {name} = {robot[name]:g}")
+        elif name in ("mu", "f_r") and tt.size and np.isfinite(truth[f"truth_{name}"]).any():
+            ax.plot(tt[::step], truth[f"truth_{name}"][::step], "k--", lw=0.8, label="soil under G (truth)")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    for ax in axes[2:]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"Adapted robot and soil parameters - {d['title']}")
+    return fig
+
+
+def plot(path: str, outdir: str, strobe: float | None = None, truth: str | None = None) -> list[tuple[str, object]]:
+    """Write the PNGs; returns ``[(png path, Figure)]``. ``truth``: a simulator's log with the
+    plant's truth for the adaptation figure (the log's own truth otherwise)."""
     d = load(path)
+    tr = load_truth(truth) if truth else None
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     figs = [("fig6_errors", fig6(d)), ("fig7_acceleration_torque", fig7(d)), ("fig8_path", fig8(d, strobe)),
-            ("timing", fig_timing(d))]
+            ("timing", fig_timing(d)), ("adaptation", fig_adaptation(d, tr))]
     written = []
     for name, fig in figs:
         if fig is None:

@@ -18,6 +18,7 @@ from rtctl.recorder import Recorder
 from rtctl_log import main as cli
 from rtctl_log.export import export_candump, export_csv, flatten
 from rtctl_log.plot import DPI, FIGSIZE, plot
+from rtctl_log.reader import LogError
 from rtctl_log.summary import summarize
 
 PY = sys.executable
@@ -278,6 +279,58 @@ def test_plot_without_timing_or_terrain(tmp_path, capsys):
     assert cli.main(["plot", str(p), "-o", str(tmp_path / "o")]) == 0
     printed = capsys.readouterr().out.split()
     assert [x.split("/")[-1] for x in printed] == ["fig6_errors.png", "fig7_acceleration_torque.png", "fig8_path.png"]
+
+
+@pytest.fixture(scope="module")
+def sim_logs(tmp_path_factory):
+    """`rtctl sim --log` of the circle: the enhanced variant on a payload plant (m 150.8, I 30),
+    and the paper variant on the plain robot."""
+    from rtctl.cli.main import main as rtctl_main
+    d = tmp_path_factory.mktemp("sim")
+    common = ["--set", "duration_s=8", "--set", "settle_s=4", "--json"]
+    logs = {"enhanced": d / "enhanced.mcap", "paper": d / "paper.mcap"}
+    assert rtctl_main(["sim", "circle", "--set", "controller.variant=enhanced", "--set", "plant.robot.m=150.8",
+                       "--set", "plant.robot.I=30", *common, "--log", str(logs["enhanced"])]) == 0
+    assert rtctl_main(["sim", "circle", *common, "--log", str(logs["paper"])]) == 0
+    return {k: str(v) for k, v in logs.items()}
+
+
+def _true_lines(ax):
+    return [l for l in ax.lines if l.get_linestyle() == "--"]
+
+
+def test_adaptation_figure_for_an_enhanced_sim_log_only(sim_logs, tmp_path, capsys):
+    assert cli.main(["plot", sim_logs["enhanced"], "-o", str(tmp_path / "e")]) == 0
+    printed = [x.split("/")[-1] for x in capsys.readouterr().out.split()]
+    assert printed == ["fig6_errors.png", "fig7_acceleration_torque.png", "fig8_path.png", "adaptation.png"]
+    figs = {p.split("/")[-1]: f for p, f in plot(sim_logs["enhanced"], str(tmp_path / "e"))}
+    fig = figs["adaptation.png"]
+    assert png_size(tmp_path / "e" / "adaptation.png") == (int(FIGSIZE[0] * DPI), int(FIGSIZE[1] * DPI))
+    ax_m, ax_I, ax_mu, ax_fr = fig.axes
+    assert len(fig.axes) == 4
+    # the estimates start from the controller's model, the true lines are the plant's
+    m_est = ax_m.lines[0].get_ydata()
+    assert m_est[0] == 116.0 and abs(m_est[-1] / 150.8 - 1) < 0.10
+    assert [list(l.get_ydata()) for l in _true_lines(ax_m)] == [[150.8, 150.8]]
+    assert [list(l.get_ydata()) for l in _true_lines(ax_I)] == [[30.0, 30.0]]
+    # the soil under G on the reference terrain: varying, within the grid's range
+    for ax in (ax_mu, ax_fr):
+        (line,) = _true_lines(ax)
+        y = np.asarray(line.get_ydata())
+        assert y.size > 100 and np.ptp(y) > 0 and np.all((y > 0) & (y < 1.5))
+    assert cli.main(["plot", sim_logs["paper"], "-o", str(tmp_path / "p")]) == 0
+    printed = [x.split("/")[-1] for x in capsys.readouterr().out.split()]
+    assert printed == ["fig6_errors.png", "fig7_acceleration_torque.png", "fig8_path.png"]
+    assert not (tmp_path / "p" / "adaptation.png").exists()
+
+
+def test_adaptation_truth_from_another_log(sim_logs, run, tmp_path):
+    """--truth: the plant's values from the simulator's log (a HIL run's firmware-sim --log);
+    a log without /sim/truth carries no truth."""
+    figs = {p.split("/")[-1]: f for p, f in plot(sim_logs["enhanced"], str(tmp_path), truth=sim_logs["paper"])}
+    assert [list(l.get_ydata()) for l in _true_lines(figs["adaptation.png"].axes[0])] == [[116.0, 116.0]]
+    with pytest.raises(LogError, match="no /sim/truth"):
+        plot(sim_logs["enhanced"], str(tmp_path), truth=run["path"])
 
 
 # ----------------------------------------------------------------------------- bad input
