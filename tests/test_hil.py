@@ -2,6 +2,7 @@
 
 Every test runs on udp_multicast here and on SocketCAN vcan0 wherever it exists.
 """
+import json
 import math
 import signal
 import time
@@ -309,3 +310,38 @@ def test_raw_sensors_over_the_bus(tmp_path, transport):
     ref = simulate(load_scenario(SCENARIOS / "enhanced-raw.yaml", sets))
     assert sim["rms_error_m"] <= 0.05
     assert abs(sim["rms_error_m"] - ref.rms_error_m) < 0.01
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS_LONG)
+def test_enhanced_adapts_to_a_payload_only_the_simulator_has(tmp_path, transport):
+    """Issue 12: firmware-sim drives a payload robot (m 150.8 kg, I 30 kg m^2, set on its side
+    only); `rtctl run`, the enhanced variant, has the ATRV-2's 116 kg and 20 kg m^2. In lock-step
+    over the bus it tracks the circle within a few cm after settling, as the same mismatch does
+    in process; each log's metadata carries the two models as that side knew them."""
+    sets = ["duration_s=12", "settle_s=8", "controller.variant=enhanced"]
+    payload = ["plant.robot.m=150.8", "plant.robot.I=30"]
+    no_spin = ["runtime.lockstep_spin_us=0", "firmware.lockstep_spin_us=0"]   # the same run, less CPU on shared cores
+    run = Run(tmp_path, "circle", transport, sets=sets + NO_TIMEOUT + no_spin,
+              sim_args=[a for kv in payload for a in ("--set", kv)])    # the payload on the simulator's side only
+    ctl, sim = run.wait()
+    assert run.sim_rc == 0 and sim["ended"] == "complete", run.sim_err[-2000:]
+    assert ctl["fault"] == "NONE" and sim["lockstep_timeouts"] == 0
+    assert sim["rms_error_m"] < 0.04 and sim["max_error_m"] < 0.10
+    # near, not bit for bit, the in-process run: this closed loop turns a 1e-13 s change of the
+    # measurement times (the bus's t_m = now - age) into ~1e-4 m of RMS, with or without adaptation
+    ref = simulate(load_scenario(SCENARIOS / "circle.yaml", sets + payload), wire=True)
+    assert sim["rms_error_m"] == pytest.approx(ref.rms_error_m, abs=0.003)
+    from rtctl_log.reader import open_log
+    models = {}
+    for side, path in (("ctl", run.ctl_log), ("sim", run.sim_log)):
+        log = open_log(str(path))
+        for _ in log.messages([]):
+            pass
+        meta = log.rtctl_meta()
+        models[side] = {k: json.loads(meta[k]) for k in ("robot", "plant_robot")}
+    assert (models["sim"]["robot"]["m"], models["sim"]["robot"]["I"]) == (116.0, 20.0)
+    assert (models["sim"]["plant_robot"]["m"], models["sim"]["plant_robot"]["I"]) == (150.8, 30.0)
+    assert models["ctl"]["robot"] == models["ctl"]["plant_robot"] == models["sim"]["robot"]   # the controller was not told
+    # the controller's estimates, in its tick records, found the payload
+    est = [m["adaptation"] for _, m in messages(run.ctl_log, "/rtctl/tick") if "adaptation" in m]
+    assert est[0]["m"] == 116.0 and abs(est[-1]["m"] / 150.8 - 1) < 0.10 and abs(est[-1]["I"] / 30.0 - 1) < 0.10
