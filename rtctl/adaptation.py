@@ -12,14 +12,19 @@ with the regressor built from the measured body velocities and the regularized s
     I w' + (m f_r) t g/2 (sr - sl) + (m mu) g a b / (a + b) (sf - sb) = t (tau_R - tau_L) / r
 
 (sl, sr, sf, sb: tanh of the left, right, front and rear wheel velocities over sign_eps). No
-acceleration is differentiated: both sides pass through the same first-order filter
-F(s) = 1 / (tau s + 1), and s F(s) v = (v - F v) / tau (the filtered-regressor method). The
+acceleration is differentiated: both sides pass through the same filter F(s) = 1 / (tau s + 1)^2,
+two first-order stages, and s F(s) v = (F1 v - F v) / tau with F1 the first stage (the
+filtered-regressor method). The second order matters: with one stage the derivative is
+(v - F1 v) / tau and a velocity's noise reaches the regressor unfiltered, which biases least
+squares towards zero (errors in variables: m ran to its lower bound under 2 mm/s of noise). The
 three equations update p by recursive least squares with exponential forgetting (memory_s),
 the covariance bounded and p projected onto physical bounds after each update.
 
 Guards, so that nothing drifts when nothing is measured: no update below ``min_speed`` (at
-rest the signs are undefined and nothing is excited), and each equation updates only while
-its regressor carries more than a small share of its prior information (persistence of
+rest the signs are undefined and nothing is excited); the lateral and yaw equations only while
+the front or rear wheels slide sideways faster than ``slip_min`` (straight driving says nothing
+about mu or I, and velocity noise must not look like sliding); and each equation updates only
+while its regressor carries more than a small share of its prior information (persistence of
 excitation); forgetting acts only when an update happens, so a robot standing still keeps its
 estimates and their covariance.
 
@@ -60,7 +65,7 @@ class ParameterEstimator:
     def reset(self) -> None:
         self.p = list(self.p0)
         self.P = [[self.P0[i] if i == j else 0.0 for j in range(4)] for i in range(4)]
-        self.f = None                 # filter states, set by the first measurement
+        self.f1 = self.f = None       # the two filter stages' states, set by the first measurement
         self.t_last = None
         self.t_start = 0.0
         self.t_update = -math.inf
@@ -113,16 +118,17 @@ class ParameterEstimator:
                0.5 * g * (sl + sr), g * (b * sf + a * sb) / ab, 0.5 * tw * g * (sr - sl), g * a * b / ab * (sf - sb))
         if self.f is None or self.t_last is None or t_m <= self.t_last:
             if self.f is None:
-                self.f = list(raw)
+                self.f1, self.f = list(raw), list(raw)
                 self.t_start = t_m
             self.t_last = t_m
             return
         dt = t_m - self.t_last
         self.t_last = t_m
         k = dt / (self.tau + dt)
-        f = self.f
+        f1, f = self.f1, self.f
         for i in range(11):
-            f[i] += k * (raw[i] - f[i])
+            f1[i] += k * (raw[i] - f1[i])
+            f[i] += k * (f1[i] - f[i])
         # The filters start at the first sample as if the robot had been in steady state; until
         # that start has faded (five filter time constants) the filtered accelerations and
         # forces do not match, and an update would learn the mismatch.
@@ -131,12 +137,16 @@ class ParameterEstimator:
             return
         self.t_update = t_m
         tau = self.tau
-        dvx, dvy, dw = (vx - f[0]) / tau, (vy - f[1]) / tau, (w - f[2]) / tau
+        dvx, dvy, dw = (f1[0] - f[0]) / tau, (f1[1] - f[1]) / tau, (f1[2] - f[2]) / tau
         lam = math.exp(-self.cfg.period_s / self.cfg.memory_s)
         self._forget(lam)
         self._update((dvx - f[3], 0.0, f[7], 0.0), f[5])          # longitudinal: m, m f_r
-        self._update((dvy + f[4], 0.0, 0.0, f[8]), 0.0)           # lateral: m, m mu
-        self._update((0.0, dw, f[9], f[10]), f[6])                # yaw: I, m f_r, m mu
+        # The lateral and yaw equations only while a wheel pair slides sideways clearly above
+        # the velocities' noise: on a straight line, noise of a few mm/s alone makes the
+        # tanh(v / sign_eps) signs look excited, and the fit drove m and m mu to their bounds.
+        if max(abs(vy + a * w), abs(vy - b * w)) > self.cfg.slip_min:
+            self._update((dvy + f[4], 0.0, 0.0, f[8]), 0.0)       # lateral: m, m mu
+            self._update((0.0, dw, f[9], f[10]), f[6])            # yaw: I, m f_r, m mu
         self._project()
         self.updates += 1
 

@@ -115,6 +115,8 @@ class Adaptation:
     memory_s: float = 10.0          # s, forgetting time constant of the least squares
     period_s: float = 0.02          # s, an update at most this often
     min_speed: float = 0.2          # m/s, no update below (at rest nothing is excited)
+    slip_min: float = 0.05          # m/s, the lateral and yaw equations only while a wheel pair slides faster
+    max_age_s: float = 0.12         # s, the law runs on the estimates only while the newest measurement is this fresh
     noise_var: float = 400.0        # N^2, the equations' residual variance (unmodelled, noise)
     min_excitation: float = 0.05    # an equation updates when its regressor's prior information exceeds this x noise_var
     m_range: tuple[float, float] = (0.5, 2.0)     # x robot.m
@@ -123,7 +125,7 @@ class Adaptation:
     f_r_range: tuple[float, float] = (0.0, 0.5)   # rolling resistance coefficient
 
     def check(self) -> None:
-        positive(self, "filter_tau", "memory_s", "period_s", "noise_var")
+        positive(self, "filter_tau", "memory_s", "period_s", "noise_var", "slip_min")
         for name in ("m_range", "I_range", "mu_range", "f_r_range"):
             lo, hi = getattr(self, name)
             if not 0 <= lo < hi:
@@ -142,7 +144,7 @@ class Enhanced:
     tau_pos: float = 1.0          # s, position filter time constant (noisy positions)
     k_vel: float = 1.0            # gain on velocity innovations of state estimates ...
     k_vel_fresh: float = 0.5      # ... and of those fresher than fresh_age_s
-    fresh_age_s: float = 0.09     # s; fresher estimates also feed the adaptation's m, I, mu, f_r to the law
+    fresh_age_s: float = 0.06     # s
     k_theta: float = 1.0          # gain on heading innovations of state estimates
     tau_eps: float = 0.1          # s, disturbance observer time constant ...
     eps_delay_factor: float = 1.0  # ... at least this many times the measurement's age

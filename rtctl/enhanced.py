@@ -129,7 +129,7 @@ class Predictor:
         nu[2] = (nu[2] + math.pi) % (2 * math.pi) - math.pi
         # A fresh measurement's velocities are blended with the model's (they carry the skid's
         # fast dynamics, which the model smooths); an old one's are taken whole, since the model
-        # has run open loop for the whole age (a blend there made 100 ms diverge).
+        # has run open loop for the whole age (a blend there made 80-100 ms diverge).
         kv = self.k_vel_fresh if self.t - t_m <= self.fresh_age_s else self.k_vel
         kp, kt = self.k_pos, self.k_theta
         dvx, dvy, dw = kv * nu[3], kv * nu[4], kv * nu[5]
@@ -237,10 +237,11 @@ class EnhancedController:
         law = self.law
         law.disturbance[0], law.disturbance[1] = p.eps
         ad = self.adapt
-        # the law on the estimated robot and soil, while the estimates are fresh enough: fed
-        # through estimates older than fresh_age_s, the changing model made the delayed loop
-        # run away in the S-bend (docs/enhanced.md), so the law keeps the configured model
-        if ad is not None and now - self.t_meas <= self.cfg.enhanced.fresh_age_s:
+        # the law on the estimated robot and soil while the estimates are fresh enough: fed
+        # through 150 ms old estimates, the changing model made the delayed loop run away in
+        # the paper trajectory's S-bend (docs/enhanced.md); past max_age_s the law keeps the
+        # configured model
+        if ad is not None and now - self.t_meas <= self.cfg.enhanced.adaptation.max_age_s:
             law.m, law.I, law.mu_hat, law.fr_hat = ad.p[0], ad.p[1], ad.mu_eff, ad.f_r_eff
         elif ad is not None:
             law.m, law.I, law.mu_hat, law.fr_hat = self.robot.m, self.robot.I, self.cfg.mu_hat, self.cfg.f_r_hat

@@ -124,9 +124,6 @@ def test_straight_line_does_not_update_the_lateral_and_yaw_equations():
     assert est.p[2] == pytest.approx(TRUTH["m"] * TRUTH["f_r"], rel=1e-3)   # m f_r: the longitudinal equation did update
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation (issue 12 report): a few mm/s of velocity noise makes the "
-                                       "lateral wheels' tanh(v / 0.01 m/s) signs look excited on a straight line; "
-                                       "the lateral and yaw equations then update and drive m and m mu to their bounds")
 def test_straight_line_with_measurement_noise_does_not_move_the_estimates():
     est = estimator()
     start = est.estimates()[:3]
