@@ -116,7 +116,7 @@ class Adaptation:
     period_s: float = 0.02          # s, an update at most this often
     min_speed: float = 0.2          # m/s, no update below (at rest nothing is excited)
     slip_min: float = 0.05          # m/s, the lateral and yaw equations only while a wheel pair slides faster
-    max_age_s: float = 0.12         # s, the law runs on the estimates only while the newest measurement is this fresh
+    max_age_s: float = 0.2          # s, the law runs on the estimates only while the newest measurement is this fresh
     noise_var: float = 400.0        # N^2, the equations' residual variance (unmodelled, noise)
     min_excitation: float = 0.05    # an equation updates when its regressor's prior information exceeds this x noise_var
     m_range: tuple[float, float] = (0.5, 2.0)     # x robot.m
