@@ -40,6 +40,7 @@ class Publisher:
         frames = []
         if fix is not None:
             t_fix, X, Y, seq = fix
+            seq %= lim.fix_seq_modulo          # the sensor counts fixes; the wire wraps them
             frames += [f("GpsPosition", (seq, X, Y)),
                        f("GpsFixInfo", (seq, (t_fix + bus_offset) % lim.time_wrap, GpsFixType.SIMULATED, self.gps_hacc))]
         self.sensor_seq = q = (self.sensor_seq + 1) % lim.sensor_seq_modulo

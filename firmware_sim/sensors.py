@@ -117,7 +117,7 @@ class RawSensors:
         while t + 1e-9 >= self.next_fix:
             tf = self.next_fix
             self.next_fix += self.gps_period
-            self.fix_seq = (self.fix_seq + 1) % 256
+            self.fix_seq += 1           # the fix's number; the publisher wraps it to the DBC's FixSeq
             if g.dropout and self.rng.random() < g.dropout:
                 continue
             self.pending.append((tf + g.delay_s, (tf, X + _noise(self.rng, g.noise), Y + _noise(self.rng, g.noise), self.fix_seq)))
