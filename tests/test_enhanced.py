@@ -33,10 +33,12 @@ def closed_loop_with_truth(scenario, t_from=1.0):
 
 def test_predictor_has_zero_error_on_the_nominal_plant():
     """Reduced plant, soil equal to the estimates, 100 ms delay: the state predicted for now
-    is the true state now (to integration error), although every measurement is 100 ms old."""
+    is the true state now (to integration error), although every measurement is 100 ms old.
+    (No adaptation: its regressor is the full model's; on the reduced plant the lateral force
+    is a constraint force, not friction, and the estimates it finds are not the plant's.)"""
     sc = load_scenario(SCENARIOS / "paper-constant.yaml",
                        ["controller.variant=enhanced", "controller.enhanced.observer=false", "plant.model=reduced",
-                        "sensors.estimates.delay_s=0.1", "duration_s=20"])
+                        "sensors.estimates.delay_s=0.1", "duration_s=20", "controller.enhanced.adaptation.enabled=false"])
     errs = closed_loop_with_truth(sc)
     worst = [max(abs(e[i]) for e in errs) for i in range(6)]
     assert max(worst[:2]) < 1e-3       # m
@@ -45,7 +47,8 @@ def test_predictor_has_zero_error_on_the_nominal_plant():
     # and without prediction the same loop sees the 100 ms old state
     sc2 = load_scenario(SCENARIOS / "paper-constant.yaml",
                         ["controller.variant=enhanced", "controller.enhanced.observer=false", "plant.model=reduced",
-                         "sensors.estimates.delay_s=0.1", "duration_s=20", "controller.enhanced.predictor=false"])
+                         "sensors.estimates.delay_s=0.1", "duration_s=20", "controller.enhanced.predictor=false",
+                         "controller.enhanced.adaptation.enabled=false"])
     stale = closed_loop_with_truth(sc2)
     assert max(abs(e[0]) for e in stale) > 50 * worst[0]
 
