@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     if ended in ("lockstep_timeout", "start_timeout"):
         print(f"firmware-sim: {'no controller answered' if ended == 'start_timeout' else 'the controller stopped answering'}"
               f" ({ended}) after {node.ticks} ticks", file=sys.stderr)
+    summary.update(scenario.models())     # the controller's model and the robot simulated
     print_summary(summary, args.json)
     return EXIT[ended]
 
