@@ -72,59 +72,41 @@ def _soil(X, Y, x0, y0, dx, dy, nx, ny, mu, fr):
 
 
 @njit(cache=True)
-def _rk4_substeps(X, Y, th, vx, vy, w, fx_drive, mz_drive, n, h, params, x0, y0, dx, dy, nx, ny, mu_grid, fr_grid):
-    """n RK4 sub-steps of h with the drive force and moment held: FullPlant._deriv and
-    resistive_forces written out on scalars, in the same order of operations."""
+def _deriv(th, vx, vy, w, fx_drive, mz_drive, mu, f_r, params):
+    """(X', Y', th', vx', vy', w') of FullPlant._deriv and resistive_forces on scalars, in the
+    same order of operations (so the same results to the bit)."""
     ka, kb, kt, krx, kff, kfr, kml, kmg, eps, m, I = params
-    tanh, cos, sin = math.tanh, math.cos, math.sin
+    sl = math.tanh((vx - kt * w) / eps)
+    sr = math.tanh((vx + kt * w) / eps)
+    sf = math.tanh((vy + ka * w) / eps)
+    sb = math.tanh((vy - kb * w) / eps)
+    c, s = math.cos(th), math.sin(th)
+    return (vx * c - vy * s, vx * s + vy * c, w,
+            vy * w + (fx_drive - f_r * krx * (sl + sr)) / m,
+            -vx * w - mu * (kff * sf + kfr * sb) / m,
+            (mz_drive - (mu * kml * (sf - sb) + f_r * kmg * (sr - sl))) / I)
+
+
+@njit(cache=True)
+def _rk4_substeps(X, Y, th, vx, vy, w, fx_drive, mz_drive, n, h, params, x0, y0, dx, dy, nx, ny, mu_grid, fr_grid):
+    """n RK4 sub-steps of h with the drive force and moment held, the soil looked up once a
+    sub-step (X and Y do not enter the derivative)."""
     h2, h6 = 0.5 * h, h / 6.0
     mu = f_r = 0.0
     inside = True
     for _ in range(n):
         mu, f_r, inside = _soil(X, Y, x0, y0, dx, dy, nx, ny, mu_grid, fr_grid)
-        # stage 1
-        sl = tanh((vx - kt * w) / eps); sr = tanh((vx + kt * w) / eps)
-        sf = tanh((vy + ka * w) / eps); sb = tanh((vy - kb * w) / eps)
-        c, s = cos(th), sin(th)
-        d0 = vx * c - vy * s; d1 = vx * s + vy * c; d2 = w
-        d3 = vy * w + (fx_drive - f_r * krx * (sl + sr)) / m
-        d4 = -vx * w - mu * (kff * sf + kfr * sb) / m
-        d5 = (mz_drive - (mu * kml * (sf - sb) + f_r * kmg * (sr - sl))) / I
-        # stage 2
-        th2 = th + h2 * d2; vx2 = vx + h2 * d3; vy2 = vy + h2 * d4; w2 = w + h2 * d5
-        sl = tanh((vx2 - kt * w2) / eps); sr = tanh((vx2 + kt * w2) / eps)
-        sf = tanh((vy2 + ka * w2) / eps); sb = tanh((vy2 - kb * w2) / eps)
-        c, s = cos(th2), sin(th2)
-        e0 = vx2 * c - vy2 * s; e1 = vx2 * s + vy2 * c; e2 = w2
-        e3 = vy2 * w2 + (fx_drive - f_r * krx * (sl + sr)) / m
-        e4 = -vx2 * w2 - mu * (kff * sf + kfr * sb) / m
-        e5 = (mz_drive - (mu * kml * (sf - sb) + f_r * kmg * (sr - sl))) / I
-        # stage 3
-        th3 = th + h2 * e2; vx3 = vx + h2 * e3; vy3 = vy + h2 * e4; w3 = w + h2 * e5
-        sl = tanh((vx3 - kt * w3) / eps); sr = tanh((vx3 + kt * w3) / eps)
-        sf = tanh((vy3 + ka * w3) / eps); sb = tanh((vy3 - kb * w3) / eps)
-        c, s = cos(th3), sin(th3)
-        f0 = vx3 * c - vy3 * s; f1 = vx3 * s + vy3 * c; f2 = w3
-        f3 = vy3 * w3 + (fx_drive - f_r * krx * (sl + sr)) / m
-        f4 = -vx3 * w3 - mu * (kff * sf + kfr * sb) / m
-        f5 = (mz_drive - (mu * kml * (sf - sb) + f_r * kmg * (sr - sl))) / I
-        # stage 4
-        th4 = th + h * f2; vx4 = vx + h * f3; vy4 = vy + h * f4; w4 = w + h * f5
-        sl = tanh((vx4 - kt * w4) / eps); sr = tanh((vx4 + kt * w4) / eps)
-        sf = tanh((vy4 + ka * w4) / eps); sb = tanh((vy4 - kb * w4) / eps)
-        c, s = cos(th4), sin(th4)
-        g0 = vx4 * c - vy4 * s; g1 = vx4 * s + vy4 * c; g2 = w4
-        g3 = vy4 * w4 + (fx_drive - f_r * krx * (sl + sr)) / m
-        g4 = -vx4 * w4 - mu * (kff * sf + kfr * sb) / m
-        g5 = (mz_drive - (mu * kml * (sf - sb) + f_r * kmg * (sr - sl))) / I
-        X = X + h6 * (d0 + 2.0 * e0 + 2.0 * f0 + g0)
-        Y = Y + h6 * (d1 + 2.0 * e1 + 2.0 * f1 + g1)
-        th = th + h6 * (d2 + 2.0 * e2 + 2.0 * f2 + g2)
-        vx = vx + h6 * (d3 + 2.0 * e3 + 2.0 * f3 + g3)
-        vy = vy + h6 * (d4 + 2.0 * e4 + 2.0 * f4 + g4)
-        w = w + h6 * (d5 + 2.0 * e5 + 2.0 * f5 + g5)
+        d = _deriv(th, vx, vy, w, fx_drive, mz_drive, mu, f_r, params)
+        e = _deriv(th + h2 * d[2], vx + h2 * d[3], vy + h2 * d[4], w + h2 * d[5], fx_drive, mz_drive, mu, f_r, params)
+        f = _deriv(th + h2 * e[2], vx + h2 * e[3], vy + h2 * e[4], w + h2 * e[5], fx_drive, mz_drive, mu, f_r, params)
+        g = _deriv(th + h * f[2], vx + h * f[3], vy + h * f[4], w + h * f[5], fx_drive, mz_drive, mu, f_r, params)
+        X = X + h6 * (d[0] + 2.0 * e[0] + 2.0 * f[0] + g[0])
+        Y = Y + h6 * (d[1] + 2.0 * e[1] + 2.0 * f[1] + g[1])
+        th = th + h6 * (d[2] + 2.0 * e[2] + 2.0 * f[2] + g[2])
+        vx = vx + h6 * (d[3] + 2.0 * e[3] + 2.0 * f[3] + g[3])
+        vy = vy + h6 * (d[4] + 2.0 * e[4] + 2.0 * f[4] + g[4])
+        w = w + h6 * (d[5] + 2.0 * e[5] + 2.0 * f[5] + g[5])
     return X, Y, th, vx, vy, w, mu, f_r, inside
-
 
 
 class FullPlant:
