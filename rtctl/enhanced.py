@@ -18,6 +18,9 @@ estimate is 50-150 ms old and noisy. The enhanced variant keeps the paper's law 
   eps = eta' - u. The velocity innovations measure it; eps_hat integrates them with time
   constant ``tau_eps`` and the law commands u - eps_hat. This is the "estimate what mu_hat
   and f_r_hat get wrong" of the soil, and it absorbs the skid too.
+- Adaptation (rtctl.adaptation): online estimates of m, I, mu and f_r from the measured
+  velocities and the commanded torques; the law runs on them while the estimates are fresh
+  enough, and the disturbance observer takes what is left.
 - Raw sensors: gyro yaw rate and wheel speeds correct w and vx every tick; GPS fixes (10-20
   Hz, old by their latency) correct the position, and the cross-track part of a GPS innovation
   corrects the heading (a heading error makes the path drift sideways at v dtheta), which is
@@ -33,8 +36,8 @@ from __future__ import annotations
 import collections
 import math
 
-from .config import Controller as ControllerConfig, Robot
 from .adaptation import ParameterEstimator
+from .config import Controller as ControllerConfig, Robot
 from .controller import TrackingController
 from .model import resistive_forces
 
@@ -237,10 +240,10 @@ class EnhancedController:
         law = self.law
         law.disturbance[0], law.disturbance[1] = p.eps
         ad = self.adapt
-        # the law on the estimated robot and soil while the estimates are fresh enough: fed
-        # through 150 ms old estimates, the changing model made the delayed loop run away in
-        # the paper trajectory's S-bend (docs/enhanced.md); past max_age_s the law keeps the
-        # configured model
+        # the law on the estimated robot and soil while the estimates are fresher than
+        # max_age_s, else on the configured model (at 120-150 ms the adapted model is a
+        # trade-off: better on a mismatched robot, worse on the paper trajectory's S-bend with
+        # exact estimates; docs/enhanced.md)
         if ad is not None and now - self.t_meas <= self.cfg.enhanced.adaptation.max_age_s:
             law.m, law.I, law.mu_hat, law.fr_hat = ad.p[0], ad.p[1], ad.mu_eff, ad.f_r_eff
         elif ad is not None:
