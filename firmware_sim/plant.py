@@ -23,12 +23,15 @@ w = -eta2/d0. It checks the controller's algebra independently of skid.
 from __future__ import annotations
 
 import math
+import os
 
 from rtctl.config import Plant as PlantConfig, Robot
 from rtctl.model import ForceCoefficients, resistive_forces
 from rtctl.terrain import ConstantSoil, GridSoil
 
 try:   # the simulator's one compiled part; without numba the same code runs interpreted
+    if os.environ.get("NUMBA_DISABLE_JIT") == "1":   # numba's own switch; then not even imported
+        raise ImportError("NUMBA_DISABLE_JIT=1")
     from numba import njit
     import numpy as np
     _table = lambda rows: np.array(rows, dtype=np.float64)

@@ -319,7 +319,7 @@ done
 
 {
     printf '%s ' "$(sq "PATH=$PATH")" "'HOME=/tmp'" "'TMPDIR=/tmp'" "'TERM=dumb'" \
-        "'LANG=C.UTF-8'" "'PYTHONDONTWRITEBYTECODE=1'" "'RTCTL_VCAN=1'" \
+        "'LANG=C.UTF-8'" "'PYTHONDONTWRITEBYTECODE=1'" "'RTCTL_VCAN=1'" "'NUMBA_DISABLE_JIT=1'" \
         "$(sq "PYTEST_ADDOPTS=${PYTEST_ADDOPTS:--p no:cacheprovider}")"
     [ -n "${VIRTUAL_ENV:-}" ] && printf '%s ' "$(sq "VIRTUAL_ENV=$VIRTUAL_ENV")"
     [ -n "${CI:-}" ] && printf '%s ' "$(sq "CI=$CI")"
