@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-vcan bench venv clean
+.PHONY: demo test test-vcan test-vcan-ci bench venv clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,14 @@ test: $(STAMP)
 # the SocketCAN tier: a Debian kernel with vcan0 under QEMU (needs root for apt, see README)
 test-vcan: $(STAMP)
 	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
+
+# CI's share of that tier: SocketCAN itself, can-utils on our traffic, one lock-step HIL run
+# over vcan0 (the whole tier takes 15+ min under QEMU's emulation, beyond CI's budget)
+VCAN_CI := tests/test_vcan_smoke.py \
+	tests/test_canutils_peers.py::test_candump_record_decodes_with_the_dbc_and_replays \
+	'tests/test_hil.py::test_lockstep_paper_equals_in_process_with_the_wire_modelled[vcan0]'
+test-vcan-ci: $(STAMP)
+	tools/vcan_qemu.sh --timeout 900 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan $(VCAN_CI)
 
 bench: $(STAMP)
 	$(BIN)/python tools/bench_core.py
