@@ -8,12 +8,22 @@ GIL with the real-time loop, so that time is taken from the tick's process.
 
 This writer keeps the same interface (``start``, ``register_schema``, ``register_channel``,
 ``add_metadata``, ``add_attachment``, ``add_message``, ``flush``, ``finish``) and the same file
-layout as ``Writer(compression=ZSTD, index_types=ALL & ~MESSAGE)``; every record but the
-messages is serialized by the ``mcap.records`` classes themselves. Message records are packed
-into the open chunk (a bytearray) with one ``struct.pack`` of the fixed header; chunks are compressed with
-zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
+layout as ``Writer(compression=ZSTD)`` with every index; every record but the messages and their
+message indexes is serialized by the ``mcap.records`` classes themselves. Message records are
+packed into the open chunk (a bytearray) with one ``struct.pack`` of the fixed header; chunks are
+compressed with zstandard (which releases the GIL) when ``flush`` is called or the chunk exceeds
 ``chunk_size``. Schemas and channels go to the data section when registered (the spec allows
 them there or in chunks), so a truncated file has them ahead of any chunk that uses them.
+
+Message indexes: the indexed readers (``@mcap/core``'s ``McapIndexedReader``, which Foxglove and
+Lichtblick use) refuse a chunk index without them. Per message the writer appends the log time
+and the record's offset in the chunk to its channel's ``array('Q')``, whose bytes are already the
+MessageIndex record's entries (little-endian u64 pairs): when the chunk is closed, each channel's
+record is a header and one ``tobytes``, written right after the chunk, and the chunk's time range
+and the per-channel counts come from the same arrays (no per-message Python work at close, no
+dataclass per entry as in python-mcap's writer).
+``message_indexes=False`` writes the layout from before (chunk indexes only), for measuring
+what the indexes cost and for tests of ``rtctl-log reindex``.
 
 ``sliced=True``: a closed chunk is not compressed at once but in pieces of ``COMPRESS_PIECE``
 bytes, each a zstd block of one frame, by :meth:`work`, which the owner calls with a deadline
@@ -25,9 +35,12 @@ as a whole chunk takes to compress: a stall of the other side. Chunks are writte
 from __future__ import annotations
 
 import collections
+import functools
 import struct
+import sys
 import time
 import zlib
+from array import array
 from collections import defaultdict
 
 import zstandard
@@ -42,6 +55,9 @@ __all__ = ["ChunkedWriter"]
 # opcode, record length, channel id, sequence, log time, publish time; then the data
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = _MESSAGE.size - 9      # the record's length counts what follows its 9-byte prefix
+_MESSAGE_INDEX = struct.Struct("<BQHI")  # opcode, record length, channel id, byte length of the entries
+_entries = functools.partial(array, "Q")
+_SWAP = sys.byteorder != "little"       # MCAP is little-endian, array('Q') native
 # ``sliced``: bytes compressed by one step of work(), a zstd block each: small enough for a
 # step to fit in a lock-step wait, large enough that the blocks cost little compression
 COMPRESS_PIECE = 8 << 10
@@ -50,17 +66,37 @@ COMPRESS_PIECE = 8 << 10
 class _Compressing:
     """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it."""
 
-    __slots__ = ("data", "t0", "t1", "flush", "pos", "comp", "parts", "crc")
+    __slots__ = ("data", "t0", "t1", "index", "flush", "pos", "comp", "parts", "crc")
 
-    def __init__(self, data: bytearray, t0: int, t1: int, flush: bool):
-        self.data, self.t0, self.t1, self.flush = data, t0, t1, flush    # flush: the stream, once written
+    def __init__(self, data: bytearray, t0: int, t1: int, index, flush: bool):
+        self.data, self.t0, self.t1, self.index, self.flush = data, t0, t1, index, flush   # flush: the stream, once written
         self.pos, self.comp, self.parts, self.crc = 0, None, [], 0
+
+
+def message_index(entries: dict) -> tuple[int, int, list[tuple[int, int, bytes]]]:
+    """A chunk's ``{channel id: array('Q') of (log time, offset in the chunk) pairs}``: its
+    first and last log time and, per channel in order of id, ``(channel id, count,
+    MessageIndex record)``; the entries in the order the messages were added (readers sort them)."""
+    t0, t1, out = None, 0, []
+    for cid in sorted(entries):
+        a = entries[cid]
+        times = a[0::2]
+        lo, hi = min(times), max(times)
+        t0 = lo if t0 is None or lo < t0 else t0
+        t1 = hi if hi > t1 else t1
+        if _SWAP:
+            a = array("Q", a)
+            a.byteswap()
+        n = 8 * len(a)
+        out.append((cid, len(times), _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + n, cid, n) + a.tobytes()))
+    return t0, t1, out
 
 
 class ChunkedWriter:
     """Writes an MCAP file to the binary stream ``stream`` (not closed by ``finish``)."""
 
-    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 1, sliced: bool = False):
+    def __init__(self, stream, chunk_size: int = 1 << 20, zstd_level: int = 1, sliced: bool = False,
+                 message_indexes: bool = True):
         self._out = stream
         self._chunk_size = int(chunk_size)
         self._zstd = zstandard.ZstdCompressor(level=zstd_level)
@@ -75,8 +111,12 @@ class ChunkedWriter:
         self._t_first: int | None = None    # over the whole file
         self._t_last = 0
         self._buf = bytearray()             # the open chunk's records (empty: no open chunk)
-        self._chunk_t0: int | None = None
+        self._chunk_t0: int | None = None    # message_indexes=False: tracked per message
         self._chunk_t1 = 0
+        # the open chunk's message index: channel id -> (log time, offset in the chunk) pairs
+        self._ix: defaultdict[int, array] | None = defaultdict(_entries) if message_indexes else None
+        if not message_indexes:
+            self.add_message = self._add_message_unindexed      # type: ignore[method-assign]
         # sliced: closed chunks being compressed, oldest first
         self._pending: collections.deque[_Compressing] | None = collections.deque() if sliced else None
 
@@ -89,16 +129,18 @@ class ChunkedWriter:
         Header(profile=profile, library=library).write(self._rb)
         self._emit()
 
-    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        sid = len(self._schemas) + 1
+    def register_schema(self, name: str, encoding: str, data: bytes, id: int | None = None) -> int:
+        """A schema record, now; ``id``: keep a given id (a rewrite of another file), else the next."""
+        sid = len(self._schemas) + 1 if id is None else int(id)
         schema = self._schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
         schema.write(self._rb)
         self._emit()
         return sid
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: dict | None = None) -> int:
-        cid = len(self._channels) + 1
+                         metadata: dict | None = None, id: int | None = None) -> int:
+        """A channel record, now; ``id`` as in ``register_schema``."""
+        cid = len(self._channels) + 1 if id is None else int(id)
         channel = self._channels[cid] = Channel(id=cid, topic=topic, message_encoding=message_encoding,
                                                 schema_id=schema_id, metadata=dict(metadata or {}))
         channel.write(self._rb)
@@ -130,6 +172,18 @@ class ChunkedWriter:
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
         buf = self._buf
+        ix = self._ix[channel_id]
+        ix.append(log_time)
+        ix.append(len(buf))
+        buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
+        buf += data
+        if len(buf) > self._chunk_size:
+            self._close_chunk()
+
+    def _add_message_unindexed(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                               sequence: int = 0) -> None:
+        """``add_message`` of ``message_indexes=False``: counts and the time range kept per message."""
+        buf = self._buf
         buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
         self._counts[channel_id] += 1
@@ -150,7 +204,15 @@ class ChunkedWriter:
         """Hand the open chunk over (to :meth:`work`, or write it now); ``flush``: then flush
         the stream."""
         if self._buf:
-            data, t0, t1 = self._buf, self._chunk_t0, self._chunk_t1
+            data, index = self._buf, None
+            if self._ix is None:
+                t0, t1 = self._chunk_t0, self._chunk_t1
+            else:
+                t0, t1, index = message_index(self._ix)
+                counts = self._counts
+                for cid, n, _ in index:
+                    counts[cid] += n
+                self._ix = defaultdict(_entries)
             self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
             self._t_last = max(self._t_last, t1)
             self._buf, self._chunk_t0, self._chunk_t1 = bytearray(), None, 0
@@ -160,11 +222,11 @@ class ChunkedWriter:
             data = None
         if self._pending is None:
             if data is not None:
-                self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1)
+                self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1, index)
             if flush:
                 self._out.flush()
         elif data is not None:
-            self._pending.append(_Compressing(data, t0, t1, flush))
+            self._pending.append(_Compressing(data, t0, t1, index, flush))
         elif self._pending:
             self._pending[-1].flush = True  # flush once the last pending chunk is written
         else:
@@ -190,7 +252,7 @@ class ChunkedWriter:
                 else:
                     job.parts.append(job.comp.flush())
                     pending.popleft()
-                    self._write_chunk(b"".join(job.parts), job.crc, len(data), job.t0, job.t1)
+                    self._write_chunk(b"".join(job.parts), job.crc, len(data), job.t0, job.t1, job.index)
                     if job.flush:
                         self._out.flush()
             except Exception:               # the chunk is lost (the caller counts it), the next goes on
@@ -201,16 +263,24 @@ class ChunkedWriter:
                 break
         return bool(pending)
 
-    def _write_chunk(self, compressed: bytes, crc: int, size: int, t0: int, t1: int) -> None:
+    def _write_chunk(self, compressed: bytes, crc: int, size: int, t0: int, t1: int, index=None) -> None:
+        """The chunk record, then its message indexes (``index`` from ``message_index``), and
+        its entry for the summary's chunk index."""
         rb = RecordBuilder()
         Chunk(compression="zstd", data=compressed, message_start_time=t0, message_end_time=t1,
               uncompressed_crc=crc, uncompressed_size=size).write(rb)
         record = rb.end()
         offset = self._out.tell()
+        offsets, pos = {}, offset + len(record)
+        for cid, _, rec in index or ():
+            offsets[cid] = pos
+            pos += len(rec)
         self._out.write(record)
+        for _, _, r in index or ():
+            self._out.write(r)
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=offset, chunk_length=len(record),
-            message_index_offsets={}, message_index_length=0, compression="zstd",
+            message_index_offsets=offsets, message_index_length=pos - offset - len(record), compression="zstd",
             compressed_size=len(compressed), uncompressed_size=size))
 
     def flush(self) -> None:

@@ -7,9 +7,11 @@ receiver thread between ticks: here too, outside the timed part), the loop paced
 working in the windows the loop opens after each tick, 128 kB chunks; and the wake lateness of
 that loop with and without the recorder (the writer shares the GIL); (2) the writer's sustained records/s against the 1 kHz data rate;
 (3) bytes per tick on disk; (4) `rtctl-log summary` wall time on a generated 10-minute 1 kHz log;
-(5) the cost of adding one message to a chunk, our writer against python-mcap's in the same run.
+(5) the cost of adding one message to a chunk, our writer against python-mcap's in the same run;
+(6) what message indexes cost per message (our writer with and without them, interleaved pairs).
 
     python tools/bench_recorder.py [--minutes 10] [--keep DIR]
+    python tools/bench_recorder.py --only-index    # (6) alone
 """
 from __future__ import annotations
 
@@ -148,11 +150,11 @@ def writer_rate(path: str, ticks: int) -> tuple[float, int]:
 
 def message_cost(n: int = 50_000, reps: int = 5) -> tuple[float, float]:
     """us per message added to an open chunk: ours (rtctl.mcapwriter.ChunkedWriter) and its
-    peer, python-mcap's Writer (zstd chunks, no message index, as the recorder used it), the
-    same CAN-frame JSON messages into memory; medians of ``reps`` runs, interleaved."""
+    peer, python-mcap's Writer (zstd chunks, with message indexes as ours), the same CAN-frame
+    JSON messages into memory; medians of ``reps`` runs, interleaved."""
     import io
 
-    from mcap.writer import CompressionType, IndexType, Writer
+    from mcap.writer import CompressionType, Writer
 
     from rtctl.mcapwriter import ChunkedWriter
     from rtctl.recorder import dumps
@@ -160,8 +162,7 @@ def message_cost(n: int = 50_000, reps: int = 5) -> tuple[float, float]:
     ours, peer = [], []
     for _ in range(reps):
         for out, make in ((ours, lambda f: ChunkedWriter(f, chunk_size=1 << 20)),
-                          (peer, lambda f: Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD,
-                                                  index_types=IndexType.ALL & ~IndexType.MESSAGE))):
+                          (peer, lambda f: Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD))):
             w = make(io.BytesIO())
             w.start("rtctl", "bench")
             cid = w.register_channel("/can/rx", "json", w.register_schema("rtctl.CanFrame", "jsonschema", b"{}"))
@@ -172,6 +173,57 @@ def message_cost(n: int = 50_000, reps: int = 5) -> tuple[float, float]:
             out.append((time.perf_counter() - a) / n * 1e6)
             w.finish()
     return sorted(ours)[reps // 2], sorted(peer)[reps // 2]
+
+
+def index_cost(ticks: int = 5000, reps: int = 41) -> dict:
+    """What message indexes cost per message: ``ChunkedWriter`` with and without them
+    (``message_indexes=False``: the layout from before), each run writing ``ticks`` ticks of
+    the 1 kHz mix (a tick record and 9 CAN frames each) through 128 kB chunks into memory and
+    closing the file, so the index work at every chunk's close and in the summary is counted
+    with the per-message appends. The two run in pairs, alternating which goes first, in the
+    same process; returns the medians of each and the percentiles of the pairs' differences
+    (us per message)."""
+    import io
+
+    from rtctl.flightlog import encode_tick_parts as enc
+    from rtctl.mcapwriter import ChunkedWriter
+    from rtctl.recorder import dumps
+    tick_data = [dumps(enc(synth_parts(k))) for k in range(64)]
+    can_data = [dumps(encode_can((k / RATE, 0x40 + j, False, CAN_DATA[(k + j) & 63]))) for k in range(64) for j in range(9)]
+    per_tick = 1 + RX_PER_TICK + TX_PER_TICK
+    n = ticks * per_tick
+
+    def one(indexed: bool) -> float:
+        w = ChunkedWriter(io.BytesIO(), chunk_size=REALTIME_CHUNK, message_indexes=indexed)
+        w.start("rtctl", "bench")
+        tick = w.register_channel("/rtctl/tick", "json", w.register_schema("rtctl.Tick", "jsonschema", b"{}"))
+        sid = w.register_schema("rtctl.CanFrame", "jsonschema", b"{}")
+        rx, tx = w.register_channel("/can/rx", "json", sid), w.register_channel("/can/tx", "json", sid)
+        add = w.add_message
+        a = time.perf_counter_ns()
+        for k in range(ticks):
+            t = k * 1_000_000
+            add(tick, t, tick_data[k & 63], t)
+            base = (k & 63) * 9
+            for j in range(TX_PER_TICK):
+                add(tx, t, can_data[base + j], t)
+            for j in range(TX_PER_TICK, 9):
+                add(rx, t, can_data[base + j], t)
+        w.finish()
+        return (time.perf_counter_ns() - a) / n / 1e3
+
+    gc.collect()
+    with_ix, without, diff = [], [], []
+    for r in range(reps):
+        if r % 2:
+            b, a = one(False), one(True)
+        else:
+            a, b = one(True), one(False)
+        with_ix.append(a)
+        without.append(b)
+        diff.append(a - b)
+    return {"with": _pct(with_ix, 50), "without": _pct(without, 50), "diff_p10": _pct(diff, 10),
+            "diff_p50": _pct(diff, 50), "diff_p90": _pct(diff, 90), "reps": reps, "messages": n}
 
 
 def generate_log(path: str, minutes: float) -> int:
@@ -201,7 +253,14 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", metavar="DIR", help="keep the generated logs in DIR")
     ap.add_argument("--priority", type=int, default=80 if os.geteuid() == 0 else 0,
                     help="SCHED_FIFO priority of the loop thread, as rtctl run on the robot (default 80 as root, else 0: off)")
+    ap.add_argument("--only-index", action="store_true", help="measure only (6), the message indexes' cost")
     args = ap.parse_args(argv)
+    if args.only_index:
+        ix = index_cost()
+        print(f"message indexes: {ix['with']:.3f} us per message with, {ix['without']:.3f} us without (medians of "
+              f"{ix['reps']} interleaved pairs, {ix['messages']:,} messages each); difference per pair "
+              f"p10 {ix['diff_p10']:+.3f}, p50 {ix['diff_p50']:+.3f}, p90 {ix['diff_p90']:+.3f} us")
+        return 0
     tmp = args.keep or tempfile.mkdtemp(prefix="bench_rec_")
     os.makedirs(tmp, exist_ok=True)
     try:
@@ -238,6 +297,10 @@ def main(argv=None) -> int:
     ours, peer = message_cost()
     print(f"[5] adding one message to a chunk: rtctl.mcapwriter {ours:.2f} us, python-mcap's Writer "
           f"{peer:.2f} us (peer, same run): {peer / ours:.1f}x")
+    ix = index_cost()
+    print(f"[6] message indexes: {ix['with']:.3f} us per message with, {ix['without']:.3f} us without (medians of "
+          f"{ix['reps']} interleaved pairs, {ix['messages']:,} messages each, chunk close and summary included); "
+          f"difference per pair p10 {ix['diff_p10']:+.3f}, p50 {ix['diff_p50']:+.3f}, p90 {ix['diff_p90']:+.3f} us")
 
     path = os.path.join(tmp, "ten_minutes.mcap")
     a = time.perf_counter()
