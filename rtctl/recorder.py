@@ -15,11 +15,14 @@ Why it is built this way:
   (``clock``, rtctl.clock; CLOCK_MONOTONIC unless a test passes a simulated one) only to pace
   its flushes, its windows and ``write_for``'s slices.
 * JSON: ``orjson`` when installed (several times faster to encode than the stdlib, which keeps
-  the writer's share of the GIL small), else the stdlib C encoder. Non-finite floats become
-  null (JSON has no NaN); the rtctl schemas allow null for every float.
+  the writer's share of the GIL small), else the stdlib C encoder. A value that is absent (None)
+  or not finite (JSON has no NaN) is left out of its message, never written as null: the
+  schemas are then standard JSON Schema with one type per field, which a standard validator
+  and Foxglove's parser both accept. The encoder looks for ``null`` in its output (a C search)
+  and only then encodes again without the absent values.
 * The writer shares the GIL with the tick: it works in batches of at most 64 records and
-  sleeps in between, builds no per-message indexes (pure Python, and per chunk) and compresses
-  with the GIL released.
+  sleeps in between, and compresses with the GIL released; the message indexes cost two
+  ``array.append`` a message (``rtctl.mcapwriter``).
 * Slack-time writing: a fixed-rate loop calls ``open_window(wake_ns)`` after each tick: the
   writer may work until ``guard_us`` before the loop's next wake-up. From the first call the
   writer works only inside such a window, hands the GIL on every few records
@@ -82,7 +85,7 @@ except ImportError:  # pragma: no cover - exercised by monkeypatching in the tes
 __all__ = [
     "Recorder", "TOPIC_SCHEMAS", "dumps", "stamp", "pose_message", "transform_message",
     "log_message", "path_scene_update", "robot_scene_update", "encode_tick", "encode_can",
-    "encode_reject", "encode_truth", "terrain_attachment", "LOG_LEVELS",
+    "encode_reject", "encode_truth", "terrain_attachment", "LOG_LEVELS", "start_time",
 ]
 
 # The contract with the rest of the code: topic -> schema name.
@@ -113,8 +116,35 @@ def _default(o: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
+_ABSENT = object()
+
+
+def _present(o: Any) -> Any:
+    """Copy of ``o`` without its absent values: a None or a non-finite float is left out of its
+    object, and so is an array holding one (JSON has no NaN, and the schemas, which Foxglove's
+    parser must read, give every field one type: no null). ``_ABSENT`` if ``o`` itself is."""
+    if o is None:
+        return _ABSENT
+    if isinstance(o, float):
+        return o if math.isfinite(o) else _ABSENT
+    if isinstance(o, dict):
+        out = {}
+        for k, v in o.items():
+            v = _present(v)
+            if v is not _ABSENT:
+                out[k] = v
+        return out
+    if isinstance(o, (list, tuple)):
+        items = [_present(v) for v in o]
+        return _ABSENT if any(v is _ABSENT for v in items) else items
+    if hasattr(o, "tolist"):
+        return _present(o.tolist())
+    return o
+
+
 def _finite(o: Any) -> Any:
-    """Copy of ``o`` with non-finite floats replaced by None (stdlib slow path only)."""
+    """Copy of ``o`` with non-finite floats replaced by None (a top-level value that is absent
+    itself: written as null, the only thing JSON has for it)."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
@@ -130,21 +160,36 @@ _c_encoder = json.encoder.c_make_encoder(  # the stdlib's own C encoder, built o
     None, _default, json.encoder.encode_basestring_ascii, None, ":", ",", False, False, False)
 
 
-def _dumps_stdlib(obj: Any) -> bytes:
+def _encode_stdlib(obj: Any) -> bytes:
     try:
         return "".join(_c_encoder(obj, 0)).encode()
-    except ValueError:  # NaN or infinity somewhere
+    except ValueError:  # NaN or infinity somewhere (allow_nan is off): null, as orjson writes it
         return "".join(_c_encoder(_finite(obj), 0)).encode()
 
 
 if orjson is not None:
     _ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY
 
-    def dumps(obj: Any) -> bytes:
-        """Compact JSON bytes; NaN/inf -> null."""
-        return orjson.dumps(obj, default=_default, option=_ORJSON_OPTS)
+    def _encode(obj: Any) -> bytes:
+        return orjson.dumps(obj, default=_default, option=_ORJSON_OPTS)   # NaN/inf -> null
 else:  # pragma: no cover
-    dumps = _dumps_stdlib
+    _encode = _encode_stdlib
+
+
+def _with(encode: Callable[[Any], bytes]) -> Callable[[Any], bytes]:
+    def dumps(obj: Any) -> bytes:
+        """Compact JSON bytes, absent values (None, NaN, inf) left out (``_present``)."""
+        data = encode(obj)
+        if b"null" in data:         # rare (a string may hold it too: then only slower)
+            p = _present(obj)
+            if p is not _ABSENT:
+                data = encode(p)
+        return data
+    return dumps
+
+
+dumps = _with(_encode)
+_dumps_stdlib = _with(_encode_stdlib)
 
 
 # ----------------------------------------------------------------------------- the recorder
@@ -157,7 +202,9 @@ class Recorder:
 
     ``metadata`` maps record names to ``{str: str}`` (non-str values are converted with
     ``str``); ``attachments`` is a list of ``(name, media_type, bytes)``. ``t0_ns`` is the log
-    time that ``t`` in ``/rtctl/stats`` counts from (default: the first record's).
+    time that ``t`` in ``/rtctl/stats`` counts from (default: the first record's). The ``rtctl``
+    record gets the start's wall-clock time (``start_time``), always: a log's times are on
+    CLOCK_MONOTONIC or a simulated clock, and this is what places them in the calendar.
     """
 
     def __init__(self, path, *, profile: str = "rtctl", metadata: dict | None = None,
@@ -169,14 +216,14 @@ class Recorder:
         self.path = str(path)
         self._clock = clock                 # paces flushes, windows and write_for's slices
         self._file = open(self.path, "wb")
-        # No per-message indexes: building them is ~1 ms of pure Python per flush, under the
-        # GIL that the tick needs; chunk indexes (time ranges) remain, readers scan chunks.
         # The writer closes chunks itself at ``chunk_size`` (at a moment of its choosing: inside
         # a window with time left); the ChunkedWriter's own size limit, twice that, is only a backstop.
         self._chunk_target = int(chunk_size)
         self._w = ChunkedWriter(self._file, chunk_size=2 * int(chunk_size), sliced=inline)
         self._w.start(profile=profile, library="rtctl.recorder")
-        for name, data in (metadata or {}).items():
+        metadata = dict(metadata or {})
+        metadata["rtctl"] = {**metadata.get("rtctl", {}), **start_time()}
+        for name, data in metadata.items():
             self._w.add_metadata(name, {str(k): v if isinstance(v, str) else str(v) for k, v in data.items()})
         for name, media_type, data in attachments:
             self._w.add_attachment(create_time=t0_ns or 0, log_time=t0_ns or 0, name=name,
@@ -477,6 +524,20 @@ class Recorder:
 REALTIME_CHUNK = 128 << 10   # chunk size for real-time writers (see the module's docstring)
 
 
+def start_time() -> dict[str, str]:
+    """The metadata of the start: ``start_utc`` (ISO 8601, microseconds, ``Z``),
+    ``start_epoch_ns`` (the same, ns since the Unix epoch) and ``start_monotonic_ns`` (the
+    CLOCK_MONOTONIC reading at that moment, the clock a real-time run's log times are on: a log
+    time ``t`` of such a run is at epoch ``start_epoch_ns + t - start_monotonic_ns``). The wall
+    clock is read between two monotonic readings and paired with their midpoint."""
+    m0 = time.monotonic_ns()
+    wall = time.time_ns()
+    mono = (m0 + time.monotonic_ns()) // 2
+    sec, ns = divmod(wall, 1_000_000_000)
+    utc = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(sec)) + f".{ns // 1000:06d}Z"
+    return {"start_utc": utc, "start_epoch_ns": str(wall), "start_monotonic_ns": str(mono)}
+
+
 # ----------------------------------------------------------------------------- message helpers
 
 def stamp(t_ns: int) -> dict:
@@ -559,10 +620,16 @@ TICK_TUPLE = ("t", "tick", "state", "wake_lateness_s", "compute_s",
 
 
 def encode_tick(s: tuple) -> dict:
-    """rtctl.Tick from a ``TICK_TUPLE``-ordered tuple."""
+    """rtctl.Tick from a ``TICK_TUPLE``-ordered tuple (None and NaN values are left out of the
+    message by ``dumps``)."""
     ex, ey = s[20], s[21]
     pos = math.hypot(ex, ey) if ex is not None and ey is not None else None
-    return {"t": s[0], "tick": s[1], "state": s[2], "wake_lateness_s": s[3], "compute_s": s[4],
+    d = {"t": s[0], "tick": s[1], "state": s[2]}
+    if s[3] is not None:    # absent in simulation: left out here, not by dumps' slower pass
+        d["wake_lateness_s"] = s[3]
+    if s[4] is not None:
+        d["compute_s"] = s[4]
+    d.update({
             "ref": {"x": s[5], "y": s[6], "vx": s[7], "vy": s[8], "ax": s[9], "ay": s[10], "jx": s[11], "jy": s[12]},
             "estimate": {"X": s[13], "Y": s[14], "theta": s[15], "vx": s[16], "vy": s[17], "w": s[18], "age_s": s[19]},
             "error": {"ex": ex, "ey": ey, "evx": s[22], "evy": s[23], "eax": s[24], "eay": s[25],
@@ -571,7 +638,8 @@ def encode_tick(s: tuple) -> dict:
                      "stabilizer": list(s[33] or ())},
             "tau_left_raw": s[34], "tau_right_raw": s[35], "motor_torque": list(s[36] or (None,) * 4),
             "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39]),
-            **_observer(s[40] if len(s) > 40 else None)}
+            **_observer(s[40] if len(s) > 40 else None)})
+    return d
 
 
 def _observer(obs) -> dict:

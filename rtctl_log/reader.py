@@ -301,5 +301,5 @@ class Columns:
 
 
 def num(v) -> float:
-    """JSON number or null -> float (null -> NaN)."""
+    """JSON number, or null (older logs) or None (a field left out) -> float (NaN)."""
     return float("nan") if v is None else float(v)

@@ -63,8 +63,8 @@ def _collect(log: LogFile):
             a_comp(NAN if v is None else v)
             r = d.get("ref")
             if r:
-                v = r["x"]; a_rx(NAN if v is None else v)
-                v = r["y"]; a_ry(NAN if v is None else v)
+                v = r.get("x"); a_rx(NAN if v is None else v)
+                v = r.get("y"); a_ry(NAN if v is None else v)
             else:
                 a_rx(NAN); a_ry(NAN)
             e = d.get("error")

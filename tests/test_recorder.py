@@ -70,12 +70,18 @@ def test_every_message_validates_against_its_schema(tmp_path):
             assert msg.publish_time == msg.log_time
             assert json.loads(sch.data) == schemas.load(sch.name), "the file carries the bundled schema"
             assert sch.name == R.TOPIC_SCHEMAS[ch.topic]
-            if sch.name not in seen:
-                seen[sch.name] = schemas.validator(json.loads(sch.data))
+            if sch.name not in seen:   # a standard validator, nothing added to it
+                seen[sch.name] = jsonschema.Draft202012Validator(json.loads(sch.data))
+            assert b"null" not in msg.data, "absent values are left out, never null"
             seen[sch.name].validate(json.loads(msg.data))
     assert set(seen) == set(R.TOPIC_SCHEMAS.values())
-    with pytest.raises(jsonschema.ValidationError):   # null only where the schema says nullable
-        schemas.validator("rtctl.Tick").validate({**R.encode_tick(tick_tuple(1)), "tick": None})
+    tick = json.loads(R.dumps(R.encode_tick(tick_tuple(1))))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**tick, "tick": None}, schemas.load("rtctl.Tick"))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**tick, "error": {**tick["error"], "ex": None}}, schemas.load("rtctl.Tick"))
+    del tick["motor_torque"], tick["error"]["ex"]     # absent is what the schema allows
+    jsonschema.validate(tick, schemas.load("rtctl.Tick"))
 
 
 def foxglove_parse(schema: dict, path: str = "") -> int:
@@ -107,6 +113,7 @@ def foxglove_parse(schema: dict, path: str = "") -> int:
 @pytest.mark.parametrize("name", schemas.names())
 def test_every_schema_parses_in_foxglove(name):
     assert foxglove_parse(schemas.load(name), name) > 3
+    assert "nullable" not in schemas.path(name).read_text(), "no non-standard keyword"
 
 
 def test_foxglove_schemas_are_the_published_ones():
@@ -138,23 +145,54 @@ def test_metadata_attachments_nan_and_stats(tmp_path):
     ticks, stats = [], []
     for topic, t, data in log.messages(["/rtctl/tick", "/rtctl/stats"]):
         (ticks if topic == "/rtctl/tick" else stats).append(loads(data))
-    assert log.metadata["rtctl"] == {"source": "sim", "rate_hz": "1000", "robot_a": "0.37"}
+    meta = log.metadata["rtctl"]
+    for k in ("start_utc", "start_epoch_ns", "start_monotonic_ns"):   # test_start_time_in_the_metadata
+        meta.pop(k)
+    assert meta == {"source": "sim", "rate_hz": "1000", "robot_a": "0.37"}
     assert json.loads(log.attachment("terrain.json")) == {"kind": "constant", "mu": 0.5, "f_r": 0.02}
     init = [d for d in ticks if d["state"] == "INIT"][0]
-    assert init["error"]["ex"] is None and init["error"]["pos_norm"] is None   # NaN -> null
-    assert ticks[1]["wake_lateness_s"] is None and ticks[0]["wake_lateness_s"] == 1e-5
+    assert "ex" not in init["error"] and "pos_norm" not in init["error"]      # NaN: left out
+    assert init["error"]["ey"] == -0.004
+    assert "wake_lateness_s" not in ticks[1] and ticks[0]["wake_lateness_s"] == 1e-5   # None: left out
     assert stats[-1]["dropped_records"] == 0 and stats[-1]["t"] == pytest.approx(1.199)
     assert len(stats) >= 2, "periodic stats records as well as the final one"
     assert summarize(str(p))["tracking_truth"]["n"] > 0, "/sim/truth in the same file is used"
 
 
+def test_start_time_in_the_metadata(tmp_path):
+    """The wall-clock time of the start, as ISO 8601 UTC and epoch ns, and the CLOCK_MONOTONIC
+    reading paired with it, in the rtctl metadata (added to what the caller gives, or alone)."""
+    import datetime
+    w0, m0 = time.time_ns(), time.monotonic_ns()
+    with Recorder(tmp_path / "a.mcap", metadata={"rtctl": {"source": "run"}}, threaded=False):
+        pass
+    with Recorder(tmp_path / "b.mcap", threaded=False):
+        pass
+    w1, m1 = time.time_ns(), time.monotonic_ns()
+    a, b = (info(str(tmp_path / n))["metadata"]["rtctl"] for n in ("a.mcap", "b.mcap"))
+    assert a["source"] == "run" and set(b) == {"start_utc", "start_epoch_ns", "start_monotonic_ns"}
+    for m in (a, b):
+        epoch, mono = int(m["start_epoch_ns"]), int(m["start_monotonic_ns"])
+        assert w0 <= epoch <= w1 and m0 <= mono <= m1
+        assert m["start_utc"].endswith("Z") and len(m["start_utc"]) == len("2026-12-16T18:52:15.779029Z")
+        utc = datetime.datetime.fromisoformat(m["start_utc"])
+        assert utc.tzinfo is not None and utc.utcoffset() == datetime.timedelta(0)
+        since = utc - datetime.datetime(1970, 1, 1, tzinfo=datetime.timezone.utc)
+        assert since // datetime.timedelta(microseconds=1) == epoch // 1000
+
+
 def test_stdlib_json_fallback_matches(monkeypatch):
-    """Without orjson the stdlib path gives the same documents (NaN -> null as well)."""
-    obj = R.encode_tick(tick_tuple(3, **{"error.ey": float("inf"), "ctrl.stabilizer": (float("nan"), 1.0)}))
+    """Without orjson the stdlib path gives the same documents: an absent (None) or non-finite
+    value is left out of its object, an array holding one is left out whole."""
+    obj = R.encode_tick(tick_tuple(3, **{"error.ey": float("inf"), "ctrl.stabilizer": (float("nan"), 1.0),
+                                         "estimate.age_s": None}))
     fast = json.loads(R.dumps(obj))
     slow = json.loads(R._dumps_stdlib(obj))
     assert fast == slow
-    assert slow["error"]["ey"] is None and slow["error"]["pos_norm"] is None and slow["ctrl"]["stabilizer"] == [None, 1.0]
+    assert "ey" not in slow["error"] and "pos_norm" not in slow["error"] and slow["error"]["ex"] == 0.003
+    assert "stabilizer" not in slow["ctrl"] and slow["ctrl"]["xi"] == 0.5 and "age_s" not in slow["estimate"]
+    assert set(slow) == set(json.loads(R.dumps(R.encode_tick(tick_tuple(3)))))   # the rest as it was
+    assert json.loads(R.dumps({"m": "null", "v": [1.0, 2.0]})) == {"m": "null", "v": [1.0, 2.0]}
     import numpy as np
     assert json.loads(R._dumps_stdlib({"a": np.arange(3), "b": np.float32(0.5)})) == {"a": [0, 1, 2], "b": 0.5}
 

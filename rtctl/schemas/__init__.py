@@ -42,22 +42,11 @@ def names() -> list[str]:
 
 
 def validator(name_or_schema):
-    """A jsonschema validator (draft 2020-12) for a bundled schema name or a schema dict,
-    that lets ``null`` through where the field says ``"nullable": true``.
-
-    Why the annotation rather than ``"type": ["number", "null"]``: Foxglove's JSON-schema
-    parser takes exactly one type per field and rejects the whole channel otherwise.
-    """
+    """A standard jsonschema validator (draft 2020-12, no extension) for a bundled schema name
+    or a schema dict. The rtctl schemas need none: a value that is absent or not finite is left
+    out of the message (``rtctl.recorder.dumps``), not written as null, so every field has one
+    type, which is also all that Foxglove's schema parser accepts."""
     import jsonschema
 
-    base = jsonschema.Draft202012Validator
-    type_check = base.VALIDATORS["type"]
-
-    def nullable_type(v, types, instance, schema):
-        if instance is None and schema.get("nullable") is True:
-            return
-        yield from type_check(v, types, instance, schema)
-
-    cls = jsonschema.validators.extend(base, {"type": nullable_type})
     schema = load(name_or_schema) if isinstance(name_or_schema, str) else name_or_schema
-    return cls(schema)
+    return jsonschema.Draft202012Validator(schema)
