@@ -8,11 +8,11 @@ Foxglove WebSocket server (the ``foxglove-sdk`` package, ``pip install 'rtctl[li
 =====================  =======================  ===========================================
 topic                  schema                   from
 =====================  =======================  ===========================================
-/robot/pose            foxglove.PoseInFrame     each complete estimate (G in ``world``)
-/tf                    foxglove.FrameTransform  each complete estimate (world -> base_link)
+/robot/pose            foxglove.PoseInFrame     complete estimates, at most ``pose_hz`` (G in ``world``)
+/tf                    foxglove.FrameTransform  the same (world -> base_link)
 /reference             foxglove.SceneUpdate     the configured trajectory and the robot box,
                                                 sent to each new subscriber
-/rtctl/estimate        rtctl.live.Estimate      each complete estimate
+/rtctl/estimate        rtctl.live.Estimate      the same
 /rtctl/status          rtctl.live.CtrlStatus    each CtrlStatus: state, fault, tick, overruns
 /rtctl/torque_cmd      rtctl.live.TorqueCmd     each complete TorqueCmd1..4 set (commanded)
 /drive/status          rtctl.live.DriveStatus   each DriveStatus (applied, watchdog, faults)
@@ -99,7 +99,7 @@ SCHEMAS = {
         "d": {"type": "object", "properties": {"x": _NUM, "y": _NUM}, "required": ["x", "y"]},
         "estimate_seq": _INT}),
     "rtctl.live.Status": _obj("rtctl.live.Status", "The live view's own state: the bus heard or silent, counts", {
-        "timestamp": _TIME, "bus": _STR, "silent_for_s": _NUM, "frames": _INT, "accepted": _INT,
+        "timestamp": _TIME, "bus": _STR, "silent_for_s": _NUM, "frames": _INT, "accepted": _INT, "ignored": _INT,
         "rejected": {"type": "object", "additionalProperties": _INT}, "lost": _INT, "mode": _STR,
         "tracking_error": _STR}),
 }
@@ -146,7 +146,7 @@ class LiveView:
 
     def __init__(self, scenario, codec, publish: Callable[[str, int, bytes], None],
                  wants: Callable[[str], bool] = lambda topic: True, *, clock=MONOTONIC,
-                 silence_s: float = 1.0, status_every_s: float = 1.0, on_silence=None):
+                 silence_s: float = 1.0, status_every_s: float = 1.0, pose_hz: float = 50.0, on_silence=None):
         from .flightlog import reference_points
         from .recorder import path_scene_update
         from .trajectory import make_trajectory
@@ -164,6 +164,10 @@ class LiveView:
         self.silence_ns = int(silence_s * NS)
         self.status_every_ns = int(status_every_s * NS)
         self.on_silence = on_silence
+        # the 3D panel needs no more (the flight record has it at 1/20 of the rate); every message
+        # costs the view's CPU ~25 us in the server (docs/live.md); 0: every estimate
+        self.pose_every_ns = int(NS / pose_hz) if pose_hz > 0 else 0
+        self._next_pose_ns = 0
         ids = codec.frame_id
         self._route = {ids(n): self._estimate for n in ESTIMATE_MESSAGES}
         self._route.update({ids(n): self._torque for n in TORQUE_MESSAGES})
@@ -204,6 +208,10 @@ class LiveView:
         """One frame off the bus (a ``can.Message``)."""
         now = self.clock.now_ns()
         self.frames += 1
+        f = self._route.get(msg.arbitration_id)
+        if f is None:               # raw sensors, foreign IDs: not even validated (CPU)
+            self.ignored += 1
+            return
         r = self.validator.check_message(msg)
         if r is None:
             return                  # counted by reason in validator.rejects
@@ -212,18 +220,16 @@ class LiveView:
             self.silent = False
             self._announce(now, "the bus is heard again")
         ts = msg.timestamp
-        t_ns = int(ts * NS) if ts > 0 else time.time_ns()   # the receive time: the frame's, not ours
-        f = self._route.get(msg.arbitration_id)
-        if f is None:
-            self.ignored += 1
-        else:
-            f(r[0], r[1], t_ns, now)
+        f(r[0], r[1], int(ts * NS) if ts > 0 else time.time_ns(), now)   # the receive time: the frame's
 
     def _estimate(self, name, values, t_ns, now) -> None:
         e = self.estimates.feed(name, values)
         if e is None:
             return
         self.est = e
+        if 0 < self._next_pose_ns - t_ns <= self.pose_every_ns:    # (a wall clock stepped back: publish)
+            return
+        self._next_pose_ns = t_ns + self.pose_every_ns
         st = _stamp(t_ns)
         rot = None
         if self.wants("/robot/pose"):
@@ -345,7 +351,7 @@ class LiveView:
         else:
             err = "unknown: joined a fixed-rate run already RUNNING (its start was not seen)"
         return {"timestamp": _stamp(time.time_ns()), "bus": "silent" if self.silent else "receiving",
-                "silent_for_s": (now - since) / NS, "frames": self.frames, "accepted": v.accepted,
+                "silent_for_s": (now - since) / NS, "frames": self.frames, "accepted": v.accepted, "ignored": self.ignored,
                 "rejected": {k: n for k, n in v.rejects.items() if n}, "lost": v.lost,
                 "mode": "lockstep" if self.lockstep(now) else "fixed-rate" if self.state is not None else "unknown",
                 "tracking_error": err}
@@ -367,12 +373,33 @@ def _name(enum, value) -> str:
 
 # ----------------------------------------------------------------------------- the server
 
+def enlarge_receive_buffer(bus, nbytes: int = 4 << 20) -> int | None:
+    """A larger socket receive buffer for ``bus`` (udp_multicast: its socket, via ``fileno()``), so
+    that a view descheduled for a while (it runs niced) loses fewer frames; the size the kernel
+    granted (it caps at net.core.rmem_max), or None where the bus has no socket."""
+    import os
+    import socket
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    if not isinstance(fd, int) or fd < 0:
+        return None
+    try:
+        with socket.socket(fileno=os.dup(fd)) as sock:     # the same socket
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+            return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError:
+        return None
+
+
 class LiveServer:
     """A Foxglove WebSocket server (foxglove-sdk) with one channel per topic, fed by a
     :class:`LiveView`. ``port=0`` takes a free port (``.port`` says which)."""
 
     def __init__(self, scenario, codec, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, clock=MONOTONIC,
-                 silence_s: float = 1.0, status_every_s: float = 1.0, name: str = "rtctl live"):
+                 silence_s: float = 1.0, status_every_s: float = 1.0, pose_hz: float = 50.0,
+                 name: str = "rtctl live"):
         fg = require_sdk()
         from foxglove import Channel, Context
         self._ctx = Context()       # its own: several views in one process do not mix
@@ -397,7 +424,7 @@ class LiveServer:
         chans = self.channels
         self.view = LiveView(scenario, codec, lambda topic, t_ns, data: chans[topic].log(data, log_time=t_ns),
                              wants=lambda topic: chans[topic].has_sinks(), clock=clock, silence_s=silence_s,
-                             status_every_s=status_every_s, on_silence=self._on_silence)
+                             status_every_s=status_every_s, pose_hz=pose_hz, on_silence=self._on_silence)
         try:
             self.server = fg.start_server(name=name, host=host, port=port, context=self._ctx,
                                           server_listener=Listener())

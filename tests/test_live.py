@@ -30,7 +30,7 @@ ws_client = pytest.importorskip("websockets.sync.client", reason="the test's cli
 from rtctl.can.codec import Codec, ControllerState, Estimate, Transmitter  # noqa: E402
 from rtctl.clock import NS, ManualClock  # noqa: E402
 from rtctl.config import load_scenario  # noqa: E402
-from rtctl.live import SCHEMAS, TOPICS, LiveServer, schema  # noqa: E402
+from rtctl.live import SCHEMAS, TOPICS, LiveServer, LiveView, schema  # noqa: E402
 from rtctl.trajectory import make_trajectory  # noqa: E402
 
 # what the Foxglove app offers; foxglove-sdk 0.30 picks foxglove.sdk.v1 (the same protocol, renamed)
@@ -350,13 +350,13 @@ def test_invalid_frames_are_counted_not_published_and_the_view_never_sends(bench
     fid, data = bench.tx.tick_frames(5, (0.0,) * 4, int(ControllerState.RUNNING))[-1]
     bad = bytes([data[0] ^ 0xFF]) + data[1:]
     bench.send([(fid, bad), (fid, data), (fid, data)])     # bad CRC, valid, repeated counter
-    bench.send([(0x7FF, bytes(8))])                         # not in the DBC
+    bench.send([(0x7FF, bytes(8))])                         # not in the DBC: ignored, not even checked
     bench.handled(4)
     c.subscribe("/live/status")     # a new subscriber gets the status at once
     c.wait_for(lambda: c.messages("/live/status"))
     st = c.messages("/live/status")[0]
-    assert st["rejected"] == {"bad_crc": 1, "repeated_counter": 1, "unknown_id": 1}
-    assert st["accepted"] == 1 and st["frames"] == 4
+    assert st["rejected"] == {"bad_crc": 1, "repeated_counter": 1}
+    assert (st["accepted"], st["ignored"], st["frames"]) == (1, 1, 4)
     assert [m["tick"] for m in c.messages("/rtctl/status")] == [5]
     # passive: all the observer ever saw on the bus is what the test sent
     seen = 0
@@ -467,3 +467,24 @@ def test_without_foxglove_sdk_rtctl_imports_and_live_says_what_to_install(tmp_pa
     r = _run_live(["paper"], env=env)
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert "foxglove-sdk" in r.stderr and "pip install" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_pose_at_most_pose_hz_the_tick_topics_every_frame(scenario, codec):
+    """The view alone (no server): frames with their receive times, publish recorded."""
+    out = []
+    view = LiveView(scenario, codec, lambda topic, t_ns, data: out.append((topic, t_ns, data)),
+                    clock=ManualClock(0), pose_hz=50.0)
+    tx = Transmitter(codec)
+    t0 = 1_800_000_000.0
+    for i, dt_ms in enumerate((0, 5, 10, 20, 25, 40)):
+        ts = t0 + dt_ms / 1000
+        for fid, data in tx.estimate_frames(Estimate(i, i * 0.005, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0)):
+            view.handle(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
+        for fid, data in tx.tick_frames(i, (0.0,) * 4, int(ControllerState.WAIT_ESTIMATE)):
+            view.handle(can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False))
+    poses = [t for topic, t, _ in out if topic == "/robot/pose"]
+    assert [round((t / NS - t0) * 1000) for t in poses] == [0, 20, 40]     # 50 Hz: every 20 ms at most
+    assert len([1 for topic, _, _ in out if topic == "/tf"]) == 3
+    assert [json.loads(p)["tick"] for topic, _, p in out if topic == "/rtctl/status"] == list(range(6))
+    assert len([1 for topic, _, _ in out if topic == "/rtctl/torque_cmd"]) == 6
+

@@ -33,6 +33,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0: any free port)")
     parser.add_argument("--silence-s", type=float, default=1.0,
                         help="no valid frame for this long: the bus is reported silent (default 1 s)")
+    parser.add_argument("--pose-hz", type=float, default=50.0,
+                        help="publish /robot/pose, /tf and /rtctl/estimate at most this often (default 50; 0: every "
+                             "estimate); the tick topics always at the bus's rate")
     parser.add_argument("--nice", type=int, default=10,
                         help="lower this process's priority by this much (default 10), so that on a shared "
                              "CPU the controller and the drives come first")
@@ -80,22 +83,29 @@ def run(args) -> int:
 def _serve(scenario, args, stop) -> int:
     from ..can.bus import make_bus, scenario_bus_config
     from ..can.codec import DEFAULT_DBC, Codec
-    from ..live import LiveServer
+    from ..live import LiveServer, enlarge_receive_buffer
 
+    # before the server starts: its threads inherit both
     if args.nice:
-        # before the server starts: its threads inherit the priority
         os.nice(args.nice)
+    ctl_cpu = scenario.runtime.cpu
+    others = sorted(os.sched_getaffinity(0) - {ctl_cpu}) if ctl_cpu is not None else []
+    if others:      # off the controller's own CPU (runtime.cpu), where there is another
+        os.sched_setaffinity(0, others)
     bus_cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
     try:
         bus = make_bus(bus_cfg)
     except Exception as exc:    # python-can's errors for an absent interface are of many kinds
-        raise OSError(f"bus {bus_cfg.interface} {bus_cfg.channel}: cannot open it: {exc}") from None
+        raise OSError(f"bus {bus_cfg.interface} {bus_cfg.channel}: cannot open it: {_why(exc, bus_cfg)}") from None
+    enlarge_receive_buffer(bus)
     try:
         live = LiveServer(scenario, codec, host=args.host, port=args.port, silence_s=args.silence_s)
         try:
             where = f"{bus_cfg.interface} {bus_cfg.channel}" + (f" port {bus_cfg.extra['port']}"
                                                                 if "port" in bus_cfg.extra else "")
+            if others:
+                where += f"; off the controller's CPU {ctl_cpu}"
             print(f"rtctl live: listening on {where} (never sending); Foxglove WebSocket at {live.url}", flush=True)
             if args.host not in ("127.0.0.1", "::1", "localhost"):
                 print(f"warning: --host {args.host}: the view is open to the network, without authentication",
@@ -106,3 +116,15 @@ def _serve(scenario, args, stop) -> int:
     finally:
         bus.shutdown()
     return 0
+
+
+def _why(exc: Exception, cfg) -> str:
+    """python-can's error, and for the usual ones what to do instead."""
+    import errno
+    code = getattr(exc, "errno", None)
+    if cfg.interface == "socketcan" and code == errno.EAFNOSUPPORT:
+        return ("this machine has no SocketCAN (PF_CAN); on one host without it use --interface udp_multicast "
+                "(the interface-local group), as rtctl run and firmware-sim do")
+    if cfg.interface == "socketcan" and code == errno.ENODEV:
+        return f"no CAN interface {cfg.channel!r} here (ip -details link show {cfg.channel})"
+    return str(exc)
