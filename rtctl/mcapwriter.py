@@ -196,6 +196,11 @@ class ChunkedWriter:
             self._close_chunk()
 
     @property
+    def chunk_count(self) -> int:
+        """Chunks written so far."""
+        return len(self._chunk_indexes)
+
+    @property
     def pending(self) -> bool:
         """``sliced``: closed chunks are still being compressed (:meth:`work` has more to do)."""
         return bool(self._pending)

@@ -48,8 +48,54 @@ OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
 
 
 class LogError(Exception):
-    """The file cannot be used (garbage, empty, not MCAP, foreign, truncated beyond repair).
-    The CLI prints it as one line and exits 2."""
+    """The file cannot be used (garbage, empty, not MCAP, foreign, truncated beyond repair), or
+    does not have what was asked of it (a topic it lacks). The CLI prints it as one line and
+    exits 2."""
+
+
+class CommandError(Exception):
+    """The command cannot do its work for a reason that is not the log's: an output path that
+    cannot be written, a missing optional package. The CLI prints it as one line and exits 1."""
+
+
+def replacing(out: str, binary: bool = False):
+    """A temporary file beside ``out`` (same directory: ``os.replace`` is then atomic), open for
+    writing, so that ``out`` is written only once the whole work has succeeded and is not
+    touched before. It has the mode ``out`` has, or a new file's. ``CommandError`` if it cannot
+    be made there. Returns ``(file object, temporary path)``; see ``finish_replacing``."""
+    import tempfile
+    if os.path.isdir(out):
+        raise CommandError(f"{out}: is a directory (give a file name)")
+    d = os.path.dirname(os.path.abspath(out))
+    try:
+        fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{os.path.basename(out)}.", suffix=".part")
+        try:
+            mode = os.stat(out).st_mode & 0o7777
+        except FileNotFoundError:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
+    except OSError as e:
+        raise CommandError(f"cannot write {out}: {e.strerror or e}") from None
+    return os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"newline": ""})), tmp
+
+
+def finish_replacing(fh, tmp: str, out: str | None, ok: bool) -> None:
+    """Close ``fh``; ``ok``: move ``tmp`` to ``out`` (``os.replace``), else remove it."""
+    try:
+        fh.close()
+        if ok:
+            os.replace(tmp, out)
+    except OSError as e:
+        ok = False
+        raise CommandError(f"cannot write {out}: {e.strerror or e}") from None
+    finally:
+        if not ok:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
 
 
 @dataclass
@@ -143,6 +189,49 @@ class LogFile:
         self.done = True
         if self.progress is not None:
             self.progress(self.size, self.size)
+
+    def records(self) -> Iterator[tuple[int, memoryview]]:
+        """Yield ``(opcode, body)`` of every record in file order, those inside chunks in their
+        place (the chunk records themselves not), up to DataEnd or the last complete record, as
+        ``messages`` walks them (``truncated``, ``damaged``, ``start_ns``/``end_ns`` and
+        ``chunks`` are filled in the same way). For rewriting a file whole (``rtctl-log reindex``)."""
+        with open(self.path, "rb", buffering=1 << 20) as f:
+            f.seek(len(MAGIC))
+            dctx = zstandard.ZstdDecompressor()
+            while True:
+                head = f.read(9)
+                if len(head) < 9:
+                    self.damaged = len(head) > 0
+                    break
+                op, length = _REC(head)
+                body = f.read(length) if length <= self.size else b""
+                if len(body) < length:
+                    self.damaged = True
+                    break
+                if op in (OP_DATA_END, OP_FOOTER):
+                    break
+                if op != OP_CHUNK:
+                    yield op, memoryview(body)
+                    continue
+                try:
+                    buf = self._chunk_data(body, dctx)
+                except Exception:
+                    self.damaged = True
+                    break
+                self.chunks += 1
+                mv, pos, n = memoryview(buf), 0, len(buf)
+                while pos + 9 <= n:
+                    op, length = _REC(buf, pos)
+                    if pos + 9 + length > n:
+                        break
+                    yield op, mv[pos + 9:pos + 9 + length]
+                    pos += 9 + length
+                if pos != n:
+                    self.damaged = True
+                    break
+            f.seek(max(self.size - 8, 0))
+            self.truncated = f.read(8) != MAGIC
+        self.done = True
 
     def _chunk_data(self, body: bytes, dctx) -> bytes:
         start, end, usize, _crc = _CHUNK(body, 0)
