@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .reader import Columns, LogError, loads, open_log
+from .reader import Columns, CommandError, LogError, finish_replacing, loads, open_log, replacing
 
 FIGSIZE, DPI = (10.0, 7.0), 100          # -> 1000 x 700 px
 MAX_POINTS = 50_000                       # time series are decimated to about this many points
@@ -292,10 +292,20 @@ def fig_adaptation(d: dict, truth: dict | None = None):
 def plot(path: str, outdir: str, strobe: float | None = None, truth: str | None = None) -> list[tuple[str, object]]:
     """Write the PNGs; returns ``[(png path, Figure)]``. ``truth``: a simulator's log with the
     plant's truth for the adaptation figure (the log's own truth otherwise)."""
+    out = Path(outdir)
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"-o {outdir}: exists and is not a directory (plot writes PNG files into a directory)")
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise CommandError("plot needs matplotlib, which is not installed here: "
+                           "pip install 'rtctl[plots]' (or pip install matplotlib)") from None
     d = load(path)
     tr = load_truth(truth) if truth else None
-    out = Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CommandError(f"cannot make {outdir}: {e.strerror or e}") from None
     figs = [("fig6_errors", fig6(d)), ("fig7_acceleration_torque", fig7(d)), ("fig8_path", fig8(d, strobe)),
             ("timing", fig_timing(d)), ("adaptation", fig_adaptation(d, tr))]
     written = []
@@ -303,6 +313,12 @@ def plot(path: str, outdir: str, strobe: float | None = None, truth: str | None 
         if fig is None:
             continue
         p = out / f"{name}.png"
-        fig.savefig(p, dpi=DPI)
+        fh, tmp = replacing(str(p), binary=True)
+        ok = False
+        try:
+            fig.savefig(fh, dpi=DPI, format="png")
+            ok = True
+        finally:
+            finish_replacing(fh, tmp, str(p), ok)
         written.append((str(p), fig))
     return written

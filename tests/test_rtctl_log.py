@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -220,18 +222,61 @@ def test_csv_export_pads_when_fields_appear(tmp_path):
     assert len({len(x.split(",")) for x in lines}) == 1
 
 
+def _start_epoch_ns(path):
+    return int(json.loads(subprocess.run([PY, "-m", "rtctl_log.main", "info", path, "--json"], capture_output=True,
+                                         text=True, check=True).stdout)["metadata"]["rtctl"]["start_epoch_ns"])
+
+
 def test_candump_export_reads_back(run):
+    """Epoch time as candump -L writes it: the synthetic run's clock counts from 0 at the start
+    (as a simulated one does), so its frames are placed from the start's wall-clock time."""
     out = run["dir"] / "can.log"
     n = export_candump(run["path"], str(out), iface="vcan1")
     frames = sorted(run["frames"], key=lambda f: f[0])
     assert n == len(frames)
+    start = _start_epoch_ns(run["path"])
     first = out.read_text().splitlines()[0]
-    assert first == "(0.000000) vcan1 18FF0000#0001020304050607"
+    assert first == f"({start // 10**9:010d}.{start % 10**9 // 1000:06d}) vcan1 18FF0000#0001020304050607"
     got = list(can.io.CanutilsLogReader(str(out)))
     assert len(got) == len(frames)
     for m, (tn, cid, ext, data) in zip(got, frames):
         assert (m.arbitration_id, m.is_extended_id, bytes(m.data), m.channel) == (cid, ext, data, "vcan1")
-        assert m.timestamp == pytest.approx(tn / 1e9, abs=1e-6)
+        assert m.timestamp == pytest.approx((start + tn) / 1e9, abs=2e-6)
+    assert export_candump(run["path"], str(out), topics=["/can/tx"]) == TX_PER_TICK * N
+
+
+def test_candump_time_bases(tmp_path, capsys):
+    """A real-time run's log (CLOCK_MONOTONIC) maps through the metadata's pair; a log without
+    the start in its metadata (older) ends at the file's modification time, and says so."""
+    import time
+    p = tmp_path / "rt.mcap"
+    with Recorder(p, metadata={"rtctl": {"source": "run"}}, threaded=False) as rec:
+        c = rec.register("/can/tx", encode=R.encode_can)
+        mono = time.monotonic_ns()
+        rec.put(c, mono, (0.0, 0x123, False, b"\x01"))
+    start = _start_epoch_ns(str(p))
+    meta = json.loads(subprocess.run([PY, "-m", "rtctl_log.main", "info", str(p), "--json"], capture_output=True,
+                                     text=True, check=True).stdout)["metadata"]["rtctl"]
+    export_candump(str(p), str(tmp_path / "rt.log"))
+    line = (tmp_path / "rt.log").read_text()
+    t = start + mono - int(meta["start_monotonic_ns"])
+    assert line == f"({t // 10**9:010d}.{t % 10**9 // 1000:06d}) can0 123#01\n"
+    assert abs(t - time.time_ns()) < 60 * 10**9
+    old = tmp_path / "old.mcap"
+    with open(old, "wb") as f:                       # as written before the start was recorded
+        w = Writer(f)
+        w.start(profile="rtctl", library="rtctl.recorder")
+        w.add_metadata("rtctl", {"source": "sim"})
+        cid = w.register_channel("/can/rx", "json", w.register_schema("rtctl.CanFrame", "jsonschema", b"{}"))
+        for k in range(3):
+            w.add_message(cid, k * 10**9, R.dumps(R.encode_can((k, 0x1, False, b""))), k * 10**9)
+        w.finish()
+    mtime = os.stat(old).st_mtime_ns
+    capsys.readouterr()
+    assert cli.main(["export", str(old), "--candump", str(tmp_path / "old.log")]) == 0
+    assert "modification time" in capsys.readouterr().err
+    stamps = [float(x.split()[0][1:-1]) for x in (tmp_path / "old.log").read_text().splitlines()]
+    assert stamps == pytest.approx([(mtime - 2 * 10**9 + k * 10**9) / 1e9 for k in range(3)], abs=2e-6)
 
 
 @pytest.mark.skipif(shutil.which("log2asc") is None, reason="can-utils log2asc not installed (apt-get install can-utils)")
@@ -241,6 +286,8 @@ def test_candump_export_converts_with_log2asc(run):
     asc = run["dir"] / "can2.asc"
     export_candump(run["path"], str(log))
     subprocess.run(["log2asc", "-I", str(log), "-O", str(asc), "can0"], check=True)
+    text = asc.read_text()
+    assert text.count("base hex  timestamps absolute") == 1 and text.startswith("date "), "one header"
     got = list(can.io.ASCReader(str(asc)))
     frames = sorted(run["frames"], key=lambda f: f[0])
     assert len(got) == len(frames)
@@ -380,3 +427,98 @@ def test_bad_input_through_the_console_script(bad_files):
                            capture_output=True, text=True)
         assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, p.stderr
         assert len(p.stderr.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- user mistakes (issue 14)
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rtctl-log: error: ") and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+def test_plot_into_an_existing_file_is_not_blamed_on_the_log(run, tmp_path, capsys):
+    f = tmp_path / "taken.png"
+    f.write_bytes(b"mine")
+    assert cli.main(["plot", run["path"], "-o", str(f)]) == 1
+    err = _one_line(capsys)
+    assert str(f) in err and "not a directory" in err and "unreadable" not in err
+    assert f.read_bytes() == b"mine"
+
+
+@pytest.mark.process
+def test_plot_without_matplotlib_says_so(run, tmp_path):
+    code = ("import sys; sys.modules['matplotlib'] = None\n"
+            "from rtctl_log.main import main; sys.exit(main(sys.argv[1:]))")
+    p = subprocess.run([PY, "-c", code, "plot", run["path"], "-o", str(tmp_path / "o")], capture_output=True, text=True)
+    assert p.returncode == 1, p.stderr
+    assert p.stderr.strip().splitlines() == [
+        "rtctl-log: error: plot needs matplotlib, which is not installed here: pip install 'rtctl[plots]' "
+        "(or pip install matplotlib)"]
+    assert not (tmp_path / "o").exists()
+
+
+def test_candump_of_a_log_without_can_leaves_out_as_it_was(tmp_path, capsys):
+    p = tmp_path / "nocan.mcap"
+    with Recorder(p, metadata={"rtctl": {"source": "sim"}}, threaded=False) as rec:
+        c = rec.register("/rtctl/tick", encode=R.encode_tick)
+        rec.put(c, 1, tick(100))
+    out = tmp_path / "keep.log"
+    out.write_text("(1700000000.000000) can0 123#01\n")
+    for argv in (["export", str(p), "--candump", str(out)],
+                 ["export", str(p), "--candump", str(out), "--topics", "/can/rx"]):
+        assert cli.main(argv) == 2
+        assert "/can/rx" in _one_line(capsys)
+        assert out.read_text() == "(1700000000.000000) can0 123#01\n"
+    cut = tmp_path / "cut.mcap"                       # no summary: found out only after the pass
+    cut.write_bytes(p.read_bytes()[:-200])
+    assert cli.main(["export", str(cut), "--candump", str(out)]) == 2
+    assert "no CAN topics" in _one_line(capsys) and out.read_text() == "(1700000000.000000) can0 123#01\n"
+    assert sorted(os.listdir(tmp_path)) == ["cut.mcap", "keep.log", "nocan.mcap"]
+
+
+def test_unknown_topics_are_an_error_listing_the_logs(run, tmp_path, capsys):
+    out = tmp_path / "csv"
+    assert cli.main(["export", run["path"], "--csv", str(out), "--topics", "/rtctl/tick", "/nope"]) == 2
+    err = _one_line(capsys)
+    assert "no topic /nope" in err and "/rtctl/tick" not in err.split("it has:")[0]
+    assert all(t in err.split("it has:")[1] for t in ("/can/rx", "/can/tx", "/events", "/rtctl/tick"))
+    assert not out.exists()
+    assert cli.main(["export", run["path"], "--candump", str(tmp_path / "x.log"), "--topics", "/nope"]) == 2
+    assert "/can/rx" in _one_line(capsys) and not (tmp_path / "x.log").exists()
+    written = export_csv(run["path"], str(out), ["/events"])
+    assert list(written.values()) == [len(EVENTS)] and os.listdir(out) == ["events.csv"]
+
+
+def test_outputs_that_cannot_be_written_are_named(run, tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    for argv in (["export", run["path"], "--csv", str(f)], ["export", run["path"], "--candump", str(tmp_path)],
+                 ["export", run["path"], "--candump", str(tmp_path / "no" / "dir" / "x.log")],
+                 ["plot", run["path"], "-o", str(f / "sub")]):
+        assert cli.main(argv) == 1, argv
+        err = _one_line(capsys)
+        assert "unreadable" not in err and run["path"] not in err, err
+    assert f.read_text() == "x" and sorted(os.listdir(tmp_path)) == ["file"]
+
+
+@pytest.mark.process
+def test_ctrl_c_and_a_closed_pipe_end_quietly(run):
+    p = subprocess.Popen([PY, "-m", "rtctl_log.main", "summary", run["path"], "--progress"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = p.stderr.read(1)                       # the progress bar: the pass has begun
+    assert first == b"\r"
+    p.send_signal(signal.SIGINT)
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    r, w = os.pipe()
+    os.close(r)                                    # nobody will read: every write fails (EPIPE)
+    try:
+        p = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"]], stdout=w, stderr=subprocess.PIPE,
+                           text=True, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and p.stderr == ""
+    p = subprocess.run(["bash", "-c", f"set -o pipefail; {PY} -m rtctl_log.main info {run['path']} | head -1"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stderr == "" and p.stdout.startswith(run["path"])
