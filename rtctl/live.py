@@ -100,7 +100,8 @@ SCHEMAS = {
         "estimate_seq": _INT}),
     "rtctl.live.Status": _obj("rtctl.live.Status", "The live view's own state: the bus heard or silent, counts", {
         "timestamp": _TIME, "bus": _STR, "silent_for_s": _NUM, "frames": _INT, "accepted": _INT, "ignored": _INT,
-        "rejected": {"type": "object", "additionalProperties": _INT}, "lost": _INT, "mode": _STR,
+        "rejected": {"type": "object", "additionalProperties": _INT},
+        "published": {"type": "object", "additionalProperties": _INT}, "behind_max_s": _NUM, "lost": _INT, "mode": _STR,
         "tracking_error": _STR}),
 }
 
@@ -174,6 +175,7 @@ class LiveView:
         self._route.update({ids("CtrlStatus"): self._ctrl_status, ids("DriveStatus"): self._drive_status,
                             ids("Sync"): self._sync, ids("EStop"): self._estop})
         self.frames = 0             # every frame taken off the bus
+        self.behind_ns = 0          # the most a frame waited for the view, since the last status
         self.ignored = 0            # valid frames the view has no use for (raw sensors)
         self.published: Counter = Counter()
         self.est = None
@@ -220,7 +222,14 @@ class LiveView:
             self.silent = False
             self._announce(now, "the bus is heard again")
         ts = msg.timestamp
-        f(r[0], r[1], int(ts * NS) if ts > 0 else time.time_ns(), now)   # the receive time: the frame's
+        if ts > 0:
+            t_ns = int(ts * NS)     # the receive time: the frame's (the kernel's stamp), not ours
+            behind = time.time_ns() - t_ns
+            if behind > self.behind_ns:
+                self.behind_ns = behind
+        else:
+            t_ns = time.time_ns()
+        f(r[0], r[1], t_ns, now)
 
     def _estimate(self, name, values, t_ns, now) -> None:
         e = self.estimates.feed(name, values)
@@ -353,12 +362,14 @@ class LiveView:
         return {"timestamp": _stamp(time.time_ns()), "bus": "silent" if self.silent else "receiving",
                 "silent_for_s": (now - since) / NS, "frames": self.frames, "accepted": v.accepted, "ignored": self.ignored,
                 "rejected": {k: n for k, n in v.rejects.items() if n}, "lost": v.lost,
+                "published": dict(self.published), "behind_max_s": self.behind_ns / NS,
                 "mode": "lockstep" if self.lockstep(now) else "fixed-rate" if self.state is not None else "unknown",
                 "tracking_error": err}
 
     def publish_status(self, now: int) -> None:
         if self.wants("/live/status"):
             self._put("/live/status", time.time_ns(), self.status(now))
+            self.behind_ns = 0      # behind_max_s: since the last status
 
 
 _ESTOP_SOURCES = {0: "UNKNOWN", 1: "RTCTL", 2: "OPERATOR", 3: "SIM"}
@@ -425,6 +436,10 @@ class LiveServer:
         self.view = LiveView(scenario, codec, lambda topic, t_ns, data: chans[topic].log(data, log_time=t_ns),
                              wants=lambda topic: chans[topic].has_sinks(), clock=clock, silence_s=silence_s,
                              status_every_s=status_every_s, pose_hz=pose_hz, on_silence=self._on_silence)
+        import os
+        # one worker thread for the server's runtime (read when the SDK builds it, at the first
+        # start): a view serves a client or two, and each extra worker only adds wake-ups
+        os.environ.setdefault("TOKIO_WORKER_THREADS", "1")
         try:
             self.server = fg.start_server(name=name, host=host, port=port, context=self._ctx,
                                           server_listener=Listener())
