@@ -43,6 +43,7 @@ import zlib
 from array import array
 from collections import defaultdict
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -80,15 +81,20 @@ def message_index(entries: dict) -> tuple[int, int, list[tuple[int, int, bytes]]
     t0, t1, out = None, 0, []
     for cid in sorted(entries):
         a = entries[cid]
-        times = a[0::2]
-        lo, hi = min(times), max(times)
+        count = len(a) // 2
+        if count > 32:      # numpy's min and max: a few us, Python's: ~60 ns an entry
+            times = np.frombuffer(a, dtype=np.uint64)[0::2]
+            lo, hi = int(times.min()), int(times.max())
+        else:
+            times = a[0::2]
+            lo, hi = min(times), max(times)
         t0 = lo if t0 is None or lo < t0 else t0
         t1 = hi if hi > t1 else t1
         if _SWAP:
             a = array("Q", a)
             a.byteswap()
         n = 8 * len(a)
-        out.append((cid, len(times), _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + n, cid, n) + a.tobytes()))
+        out.append((cid, count, _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + n, cid, n) + a.tobytes()))
     return t0, t1, out
 
 

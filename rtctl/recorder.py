@@ -404,7 +404,10 @@ class Recorder:
                 continue
             for r in recs:
                 try:
-                    data = dumps(encode(r) if encode is not None else r)
+                    msg = encode(r) if encode is not None else r
+                    data = _encode(msg)         # dumps, inlined: one call less a record
+                    if b"null" in data:
+                        data = dumps(msg)
                     add(cid, t, data, t)
                 except Exception as e:  # a bad record must not kill the recorder
                     self.write_errors += 1

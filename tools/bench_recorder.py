@@ -181,8 +181,9 @@ def index_cost(ticks: int = 5000, reps: int = 41) -> dict:
     the 1 kHz mix (a tick record and 9 CAN frames each) through 128 kB chunks into memory and
     closing the file, so the index work at every chunk's close and in the summary is counted
     with the per-message appends. The two run in pairs, alternating which goes first, in the
-    same process; returns the medians of each and the percentiles of the pairs' differences
-    (us per message)."""
+    same process, timed in the thread's CPU time (a shared machine's preemptions are not
+    counted); returns the medians of each and the percentiles of the pairs' differences (us per
+    message)."""
     import io
 
     from rtctl.flightlog import encode_tick_parts as enc
@@ -200,7 +201,7 @@ def index_cost(ticks: int = 5000, reps: int = 41) -> dict:
         sid = w.register_schema("rtctl.CanFrame", "jsonschema", b"{}")
         rx, tx = w.register_channel("/can/rx", "json", sid), w.register_channel("/can/tx", "json", sid)
         add = w.add_message
-        a = time.perf_counter_ns()
+        a = time.thread_time_ns()
         for k in range(ticks):
             t = k * 1_000_000
             add(tick, t, tick_data[k & 63], t)
@@ -210,7 +211,7 @@ def index_cost(ticks: int = 5000, reps: int = 41) -> dict:
             for j in range(TX_PER_TICK, 9):
                 add(rx, t, can_data[base + j], t)
         w.finish()
-        return (time.perf_counter_ns() - a) / n / 1e3
+        return (time.thread_time_ns() - a) / n / 1e3
 
     gc.collect()
     with_ix, without, diff = [], [], []
