@@ -522,3 +522,46 @@ def test_ctrl_c_and_a_closed_pipe_end_quietly(run):
     p = subprocess.run(["bash", "-c", f"set -o pipefail; {PY} -m rtctl_log.main info {run['path']} | head -1"],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0 and p.stderr == "" and p.stdout.startswith(run["path"])
+
+
+def test_logs_written_with_nulls_read_as_before(tmp_path):
+    """A log from before absent values were left out (null for None and NaN, in objects and
+    arrays) gives the same summary, plot columns and CSV cells as today's log of the same ticks."""
+    import orjson
+    ks = range(40, 1500)                              # INIT ticks (no estimate) and RUNNING ones
+    new, old = tmp_path / "new.mcap", tmp_path / "old.mcap"
+    with Recorder(new, metadata={"rtctl": {"source": "sim", "settle_s": "0.5"}}, threaded=False) as rec:
+        c = rec.register("/rtctl/tick", encode=R.encode_tick)
+        for k in ks:
+            rec.put(c, k * 1_000_000, tick(k))
+    with open(old, "wb") as f:
+        w = Writer(f)
+        w.start(profile="rtctl", library="rtctl.recorder")
+        w.add_metadata("rtctl", {"source": "sim", "settle_s": "0.5"})
+        cid = w.register_channel("/rtctl/tick", "json", w.register_schema("rtctl.Tick", "jsonschema", b"{}"))
+        for k in ks:
+            d = R.encode_tick(tick(k))
+            d.setdefault("wake_lateness_s", None)
+            if d["motor_torque"][0] != d["motor_torque"][0]:
+                d["motor_torque"] = [None] * 4
+            data = orjson.dumps(d)                    # NaN -> null, None -> null: the old encoding
+            assert b"null" in data or k >= 50
+            w.add_message(cid, k * 1_000_000, data, k * 1_000_000)
+        w.finish()
+    s_new, s_old = summarize(str(new)), summarize(str(old))
+    for s in (s_new, s_old):
+        s.pop("file"), s["log"].pop("topics"), s["log"].pop("stats_seen"), s["log"].pop("dropped_records")
+    assert s_new == s_old and s_new["tracking"]["n"] == len(ks) - 10
+    from rtctl_log.plot import load
+    a, b = load(str(new)), load(str(old))
+    for k in ("t", "pos", "ex", "X", "m0", "wake"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert np.isnan(a["ex"][0]) and np.isnan(a["wake"][0]) and not np.isnan(a["ex"][-1])
+    import csv
+    rows = {}
+    for p in (new, old):
+        export_csv(str(p), str(tmp_path / p.stem))
+        with open(tmp_path / p.stem / "rtctl_tick.csv") as f:
+            rows[p.stem] = list(csv.DictReader(f))
+    assert len(rows["new"]) == len(rows["old"]) == len(ks) and set(rows["new"][0]) == set(rows["old"][0])
+    assert rows["new"] == rows["old"]          # the same cells (dicts: column order aside)
