@@ -43,11 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from rtctl.can.bus import BusConfigError, scenario_bus_config
     from rtctl.can.codec import DEFAULT_DBC, Codec
-    from rtctl.config import load_scenario
     from rtctl.configio import ConfigError
     from rtctl.loop import poll_budget_s
     from rtctl.transport import open_transport
 
+    from .config import load_scenario
     from .node import FirmwareNode, run_lockstep, run_realtime
 
     def fail(msg: str) -> int:

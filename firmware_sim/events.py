@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from rtctl.config import Event
+from .config import Event
 
 
 class EventSchedule:

@@ -42,21 +42,21 @@ import can
 
 from rtctl.can.codec import (TORQUE_MESSAGES, ControllerState, DriveStatus, EStopSource, FaultCode,
                              TorqueAssembler)
-from rtctl.config import Scenario
 from rtctl.flightlog import NS
 from rtctl.clock import MONOTONIC
 from rtctl.loop import LoopGC, recv_writing
 from rtctl.recorder import encode_can, encode_reject, encode_truth, log_message
-from rtctl.sim import DIVERGED_M        # a D error beyond this marks the run as diverged
-from rtctl.terrain import make_terrain
 from rtctl.trajectory import make_trajectory
 
+from .config import SimScenario as Scenario
 from .drives import Drives
 from .events import EventSchedule, PatchedTerrain, describe
 from .faults import FaultyBus
 from .plant import make_plant
 from .publish import Publisher
 from .sensors import EstimateStream, RawSensors
+from .metrics import TrackingMetrics
+from .terrain import make_terrain
 
 
 def _ns(t: float) -> int:
@@ -96,9 +96,10 @@ class FirmwareNode:
         self.initial_state = self.plant.full_state()
         self.traj = make_trajectory(scenario.trajectory)
         self.sensors = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, self.T)
-        # sensors.mode: raw -- GPS fixes, gyro and wheel speeds instead of state estimates
+        # controller.input: raw -- the sensors publish GPS fixes, gyro and wheel speeds instead
+        # of state estimates (what that controller reads)
         self.raw = RawSensors(scenario.sensors, self.plant.robot.r, self.plant.robot.t, scenario.sensors.seed) \
-            if scenario.sensors.mode == "raw" else None
+            if scenario.controller.input == "raw" else None
         self.pub = Publisher(self.tx, scenario.sensors.gps.noise.sigma)
         self.schedule = EventSchedule(scenario.events)
         self.limit = self.plant.limit   # the drives' own limit (plant.robot's, where it differs)
@@ -128,11 +129,9 @@ class FirmwareNode:
         self.replayed = self.tx_errors = self.encode_errors = 0
         self.overruns = self.lockstep_timeouts = 0
         self.max_lateness_s = 0.0
-        # tracking numbers, as rtctl.sim
-        self.sq_sum, self.n_settled, self.e_max, self.e_last = 0.0, 0, 0.0, math.nan
-        self.sat_ticks = self.metric_ticks = self.off_terrain = 0
-        self.peak = [0.0, 0.0, 0.0, 0.0]
-        self.diverged = False
+        # tracking numbers, the in-process simulator's definitions
+        self.metrics = TrackingMetrics(self.T, scenario.settle_s, self.limit)
+        self.off_terrain = 0
         self.rec = None
 
     # ------------------------------------------------------------------ recorder
@@ -356,24 +355,11 @@ class FirmwareNode:
     def _metrics(self, t: float, tq) -> None:
         zx, zy = self.plant.point_d(self.d0)
         ref = self.traj.sample(t)
-        e = math.hypot(ref[0] - zx, ref[1] - zy)
-        self.e_last = e
-        if not e < DIVERGED_M:
-            self.diverged = True
-        if t >= self.sc.settle_s - 1e-12:
-            self.sq_sum += e * e
-            self.n_settled += 1
-            if e > self.e_max:
-                self.e_max = e
-        lim, peak, sat = self.limit, self.peak, False
-        for i in range(4):
-            a = abs(tq[i])
-            if a >= lim - 1e-6:
-                sat, a = True, lim
-            if a > peak[i]:
-                peak[i] = a
-        self.sat_ticks += sat
-        self.metric_ticks += 1
+        self.metrics.add(t, math.hypot(ref[0] - zx, ref[1] - zy), tq)
+
+    @property
+    def diverged(self) -> bool:
+        return self.metrics.diverged
 
     def realtime_tick(self, now: float) -> None:
         """One real-time tick at deadline ``now`` (CLOCK_MONOTONIC s): drain the bus, catch the
@@ -418,18 +404,15 @@ class FirmwareNode:
         return out
 
     def summary(self, ended: str = "complete") -> dict:
-        """Tracking numbers of the TRUE point D against z_d (keys as rtctl.sim's summary) and
+        """Tracking numbers of the TRUE point D against z_d (keys as firmware_sim.sim's summary) and
         the node's counters."""
         sc = self.sc
-        rms = math.sqrt(self.sq_sum / self.n_settled) if self.n_settled else math.nan
         return {
             "scenario": sc.name, "mode": self.mode, "ended": ended,
             "duration_s": (self.t + self.T) if self.t is not None and self.ticks else 0.0,
             "rate_hz": sc.controller.rate_hz, "settle_s": sc.settle_s,
-            "rms_error_m": rms, "max_error_m": self.e_max if self.n_settled else math.nan,
-            "final_error_m": self.e_last, "peak_motor_torque_nm": max(self.peak),
-            "saturation_fraction": self.sat_ticks / max(self.metric_ticks, 1), "diverged": self.diverged,
-            "ticks": self.ticks, "off_terrain_s": self.off_terrain * self.T, "peak_per_motor_nm": list(self.peak),
+            **self.metrics.summary(),
+            "ticks": self.ticks, "off_terrain_s": self.off_terrain * self.T,
             "overruns": self.overruns, "max_lateness_s": self.max_lateness_s,
             "lockstep_timeouts": self.lockstep_timeouts, "watchdog_trips": list(self.trips),
             "estop_latched": self.estop, "drives_enabled": self.enabled, "sets_applied": self.sets_applied,

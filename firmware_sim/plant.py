@@ -25,9 +25,11 @@ from __future__ import annotations
 import math
 import os
 
-from rtctl.config import Plant as PlantConfig, Robot
+from rtctl.config import Robot
 from rtctl.model import ForceCoefficients, resistive_forces
-from rtctl.terrain import ConstantSoil, GridSoil
+
+from .config import Plant as PlantConfig
+from .terrain import ConstantSoil, GridSoil
 
 try:   # the simulator's one compiled part; without numba the same code runs interpreted
     if os.environ.get("NUMBA_DISABLE_JIT") == "1":   # numba's own switch; then not even imported
@@ -54,7 +56,7 @@ def _grid_args(terrain):
 
 @njit(cache=True)
 def _soil(X, Y, x0, y0, dx, dy, nx, ny, mu, fr):
-    """rtctl.terrain's GridSoil.soil (bilinear, held at the edge) on the kernel's arguments."""
+    """terrain.GridSoil.soil (bilinear, held at the edge) on the kernel's arguments."""
     if nx == 0:
         return mu[0][0], fr[0][0], True
     fx = (X - x0) / dx

@@ -14,10 +14,11 @@ the caller at every plant tick; nothing here reads a clock.
 from __future__ import annotations
 
 import collections
-import math
 import random
 
-from rtctl.config import EstimateSensor, Event, Sensors, SignalNoise
+from rtctl.model import wrap_angle
+
+from .config import EstimateSensor, Event, Sensors, SignalNoise
 
 
 def _noise(rng: random.Random, n: SignalNoise, extra_sigma: float = 0.0, extra_peak: float = 0.0) -> float:
@@ -28,10 +29,6 @@ def _noise(rng: random.Random, n: SignalNoise, extra_sigma: float = 0.0, extra_p
     if peak:
         v += rng.uniform(-peak, peak)
     return v
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 class EstimateStream:
@@ -64,7 +61,7 @@ class EstimateStream:
         c, rng = self.cfg, self.rng
         es, ep = self._extra_noise(t)
         X, Y, th, vx, vy, w = state
-        return (X + _noise(rng, c.X, es, ep), Y + _noise(rng, c.Y, es, ep), _wrap(th + _noise(rng, c.theta)),
+        return (X + _noise(rng, c.X, es, ep), Y + _noise(rng, c.Y, es, ep), wrap_angle(th + _noise(rng, c.theta)),
                 vx + _noise(rng, c.vx), vy + _noise(rng, c.vy), w + _noise(rng, c.w))
 
     def update(self, t: float, state) -> tuple | None:

@@ -1,4 +1,4 @@
-"""Scenario configuration: robot, controller, trajectory, terrain, plant, initial state.
+"""Scenario configuration: robot, controller, trajectory, initial state, bus, runtime.
 
 A scenario file composes the others: each section is either a mapping written inline or the
 path (relative to the scenario file) of a YAML file holding that section. Dotted overrides
@@ -10,7 +10,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal, get_type_hints
+from typing import ClassVar, Literal
 
 import numpy as np
 
@@ -36,24 +36,6 @@ class Robot:
 
     def check(self) -> None:
         positive(self, "a", "b", "t", "r", "m", "I", "g", "motor_torque_limit", "top_speed")
-
-
-def _plant_robot_check(self) -> None:
-    for f in dataclasses.fields(self):
-        v = getattr(self, f.name)
-        if v is not None and f.name != "name" and not v > 0:
-            raise FieldError(f.name, v, "a positive number (or leave the key out: the value of robot)")
-
-
-# plant.robot: the robot the plant simulates where it differs from the controller's model
-# (``robot``): the keys of Robot, each one given replacing that value for the plant only
-# (a payload: --set plant.robot.m=150.8 --set plant.robot.I=30). Built from Robot's fields so
-# the two cannot drift apart.
-PlantRobot = dataclasses.make_dataclass(
-    "PlantRobot", [(f.name, get_type_hints(Robot)[f.name] | None, None) for f in dataclasses.fields(Robot)],
-    frozen=True, namespace={"check": _plant_robot_check,
-                            "given": lambda self: {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                                                   if getattr(self, f.name) is not None}})
 
 
 @dataclass(frozen=True)
@@ -166,6 +148,9 @@ class Enhanced:
 @dataclass(frozen=True)
 class Controller:
     variant: Literal["paper", "enhanced"] = "paper"
+    # what the controller reads: the robot's state estimates, or raw GPS, gyro and wheel
+    # speeds that it fuses itself (docs/enhanced.md)
+    input: Literal["estimates", "raw"] = "estimates"
     enhanced: Enhanced = field(default_factory=Enhanced)
     d0: float = 0.18                # m, point D ahead of G; operative ICR constraint vy + d0 w = 0
     rate_hz: float = 1000.0
@@ -256,40 +241,6 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
-class Terrain:
-    """Soil under the robot: constant, or a grid file (CSV with columns x, y, mu, f_r)."""
-
-    kind: Literal["constant", "grid"] = "constant"
-    name: str = ""
-    mu: float = 0.895
-    f_r: float = 0.1
-    file: str = ""                  # grid CSV, relative to the terrain YAML's folder
-    scale_mu: float = 1.0           # multiplies the soil everywhere (robustness sweeps)
-    scale_f_r: float = 1.0
-
-    def check(self) -> None:
-        if self.kind == "constant" and not (self.mu >= 0 and self.f_r >= 0):
-            raise FieldError("mu" if self.mu < 0 else "f_r", self.mu if self.mu < 0 else self.f_r, "a non-negative number")
-        if self.kind == "grid" and not self.file:
-            raise FieldError("file", self.file, "the path of a grid CSV (x, y, mu, f_r)")
-        positive(self, "scale_mu", "scale_f_r")
-
-
-@dataclass(frozen=True)
-class Plant:
-    """The simulated vehicle: the full skid model (docs/physics.md) or the reduced model (10)."""
-
-    model: Literal["full", "reduced"] = "full"
-    integrator: Literal["rk4", "euler"] = "rk4"
-    max_step_s: float = 0.0005      # sub-step bound; several sub-steps per control period
-    sign_eps: float = 0.01          # m/s, regularized sign tanh(v / eps) of the Coulomb terms
-    robot: PlantRobot = field(default_factory=PlantRobot)   # where the plant is not the controller's model
-
-    def check(self) -> None:
-        positive(self, "max_step_s", "sign_eps")
-
-
-@dataclass(frozen=True)
 class Initial:
     X: float = 0.0
     Y: float = 0.0
@@ -302,125 +253,6 @@ class Initial:
     @property
     def theta(self) -> float:
         return math.radians(self.theta_deg)
-
-
-@dataclass(frozen=True)
-class SignalNoise:
-    """Measurement error of one signal: Gaussian sigma, plus bounded uniform noise in
-    [-peak, peak], plus a constant bias (units of the signal)."""
-
-    sigma: float = 0.0
-    peak: float = 0.0
-    bias: float = 0.0
-
-    def check(self) -> None:
-        if self.sigma < 0 or self.peak < 0:
-            raise FieldError("sigma" if self.sigma < 0 else "peak", min(self.sigma, self.peak), "a non-negative number")
-
-
-@dataclass(frozen=True)
-class EstimateSensor:
-    """State estimates as the robot's estimator publishes them (pose, body velocities)."""
-
-    rate_hz: float = 0.0        # 0: one set per controller tick
-    delay_s: float = 0.0        # age of every estimate when it is published
-    jitter_s: float = 0.0       # extra age, uniform in [0, jitter_s]
-    dropout: float = 0.0        # probability that a set is lost
-    X: SignalNoise = field(default_factory=SignalNoise)
-    Y: SignalNoise = field(default_factory=SignalNoise)
-    theta: SignalNoise = field(default_factory=SignalNoise)
-    vx: SignalNoise = field(default_factory=SignalNoise)
-    vy: SignalNoise = field(default_factory=SignalNoise)
-    w: SignalNoise = field(default_factory=SignalNoise)
-
-    def check(self) -> None:
-        if self.rate_hz < 0 or self.delay_s < 0 or self.jitter_s < 0:
-            bad = next(k for k in ("rate_hz", "delay_s", "jitter_s") if getattr(self, k) < 0)
-            raise FieldError(bad, getattr(self, bad), "a non-negative number")
-        if not 0 <= self.dropout < 1:
-            raise FieldError("dropout", self.dropout, "a probability in [0, 1)")
-
-
-@dataclass(frozen=True)
-class Gps:
-    rate_hz: float = 10.0
-    delay_s: float = 0.1
-    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.05))
-    dropout: float = 0.0
-
-    def check(self) -> None:
-        positive(self, "rate_hz")
-
-
-@dataclass(frozen=True)
-class Gyro:
-    """Yaw rate at the controller rate."""
-
-    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.005))
-
-
-@dataclass(frozen=True)
-class Wheels:
-    """Wheel speeds (rad/s) from the drives, per side, at the controller rate."""
-
-    noise: SignalNoise = field(default_factory=lambda: SignalNoise(sigma=0.02))
-
-
-@dataclass(frozen=True)
-class Sensors:
-    """What the robot measures: state estimates (default) or raw GPS, gyro and wheel speeds."""
-
-    mode: Literal["estimates", "raw"] = "estimates"
-    seed: int = 0
-    estimates: EstimateSensor = field(default_factory=EstimateSensor)
-    gps: Gps = field(default_factory=Gps)
-    gyro: Gyro = field(default_factory=Gyro)
-    wheels: Wheels = field(default_factory=Wheels)
-
-
-EVENT_KINDS = ("delay", "noise", "freeze", "bus_drop", "corrupt", "replay", "motor_fail", "soil_patch", "estop")
-
-
-@dataclass(frozen=True)
-class Event:
-    """A scripted change at ``at_s`` (plant time), lasting ``duration_s`` (0: to the end).
-
-    - delay: estimates age ``delay_s``; noise: position noise ``sigma``/``peak`` (m);
-    - freeze: estimates stop changing (the estimator hangs but keeps publishing);
-    - bus_drop: nothing is sent or received by the simulator;
-    - corrupt: a ``fraction`` of the simulator's frames get a flipped bit;
-    - replay: the simulator re-sends old torque frames to the drives (must not feed the watchdog);
-    - motor_fail: motor ``motor`` (1 FL, 2 FR, 3 RR, 4 RL) produces ``gain`` x its torque;
-    - soil_patch: soil ``mu``, ``f_r`` within ``radius`` of ``center``;
-    - estop: the emergency stop frame is sent.
-    """
-
-    at_s: float = 0.0
-    kind: Literal["delay", "noise", "freeze", "bus_drop", "corrupt", "replay", "motor_fail", "soil_patch", "estop"] = "delay"
-    duration_s: float = 0.0
-    delay_s: float = 0.0
-    sigma: float = 0.0
-    peak: float = 0.0
-    fraction: float = 1.0
-    motor: int = 1
-    gain: float = 0.0
-    center: tuple[float, float] = (0.0, 0.0)
-    radius: float = 0.0
-    mu: float = 0.0
-    f_r: float = 0.0
-
-    def check(self) -> None:
-        if self.at_s < 0 or self.duration_s < 0:
-            raise FieldError("at_s" if self.at_s < 0 else "duration_s", min(self.at_s, self.duration_s), "a time >= 0 s")
-        if self.kind == "motor_fail" and self.motor not in (1, 2, 3, 4):
-            raise FieldError("motor", self.motor, "a motor number 1 (FL), 2 (FR), 3 (RR) or 4 (RL)")
-        if self.kind == "soil_patch":
-            positive(self, "radius")
-        if not 0 < self.fraction <= 1:
-            raise FieldError("fraction", self.fraction, "a fraction in (0, 1]")
-
-    def active(self, t: float) -> bool:
-        return t >= self.at_s and (self.duration_s == 0 or t < self.at_s + self.duration_s)
 
 
 @dataclass(frozen=True)
@@ -466,42 +298,29 @@ class Runtime:
 
 
 @dataclass(frozen=True)
-class Firmware:
-    """The simulator of the drives and sensors (`firmware-sim`)."""
-
-    watchdog_s: float = 0.05         # no valid fresh command for this long: drives to zero torque
-    drive_status_hz: float = 50.0
-    lockstep_timeout_s: float = 1.0  # lock-step: wait this long for a tick's commands
-    lockstep_spin_us: int = 300      # lock-step: poll this long for the answer before sleeping in recv
-
-    def check(self) -> None:
-        positive(self, "watchdog_s", "drive_status_hz", "lockstep_timeout_s")
-        if self.lockstep_spin_us < 0:
-            raise FieldError("lockstep_spin_us", self.lockstep_spin_us, "a time in microseconds >= 0 (0: off)")
-
-
-@dataclass(frozen=True)
 class Scenario:
+    """What the robot's controller is configured with: the robot (its model), the controller,
+    the trajectory, the start state, the bus and the runtime. A simulator installed alongside
+    extends it with its own sections (``scenario_class``), so one file configures both ends of
+    a HIL run; rtctl itself never names them."""
+
+    SECTIONS: ClassVar[tuple[str, ...]] = ("robot", "controller", "trajectory", "initial", "bus", "runtime")
+    # section -> its key holding a file path, resolved relative to the section's own file
+    SECTION_PATHS: ClassVar[dict[str, str]] = {}
+
     name: str = "scenario"
     duration_s: float = 10.0
     settle_s: float = 10.0
     robot: Robot = field(default_factory=Robot)
     controller: Controller = field(default_factory=Controller)
     trajectory: Trajectory = field(default_factory=Trajectory)
-    terrain: Terrain = field(default_factory=Terrain)
-    plant: Plant = field(default_factory=Plant)
     initial: Initial = field(default_factory=Initial)
-    sensors: Sensors = field(default_factory=Sensors)
-    events: tuple[Event, ...] = ()
     bus: Bus = field(default_factory=Bus)
     runtime: Runtime = field(default_factory=Runtime)
-    firmware: Firmware = field(default_factory=Firmware)
-    # Expected end of a fault scenario (checked by the HIL suite): controller state and fault.
-    expect: dict = field(default_factory=dict, hash=False)
     # A trajectory faster than robot.top_speed is refused; "warn" accepts it (the paper's own
     # trajectory reaches 5 m/s at t = 50 s) and the summary says so.
     speed_check: Literal["refuse", "warn"] = "refuse"
-    # Not a YAML key: the folder that relative paths (terrain grid files) resolve against.
+    # Not a YAML key: the folder that relative paths resolve against.
     base_dir: str = field(default=".", compare=False)
     warnings: tuple[str, ...] = field(default=(), compare=False)
 
@@ -517,14 +336,25 @@ class Scenario:
         if te is not None and self.duration_s > te + 1e-9:
             raise FieldError("duration_s", self.duration_s, f"at most the trajectory's end time {te} s")
 
-    @property
-    def plant_robot(self) -> Robot:
-        """The robot the plant simulates: ``robot`` with ``plant.robot``'s keys replaced."""
-        return replace(self.robot, **self.plant.robot.given())
-
     def models(self) -> dict:
-        """Both robots, for summaries and log metadata: the controller's model and the plant."""
-        return {"robot": to_plain(self.robot), "plant_robot": to_plain(self.plant_robot)}
+        """The robot model(s), for summaries and log metadata (a simulator adds its plant's)."""
+        return {"robot": to_plain(self.robot)}
+
+    def validate(self, sources: Sources) -> "Scenario":
+        """Checks that need files or other sections; returns the scenario (with warnings)."""
+        if self.bus.dbc and not Path(self.bus.dbc).is_file():
+            raise ConfigError(f"{sources.of('bus.dbc')}: bus.dbc: {self.bus.dbc!r}: expected the path of a DBC file "
+                              f"(empty: the shipped atrv2.dbc)")
+        # Trajectory feasibility needs the robot: checked here so the error names the trajectory.
+        from .trajectory import check_feasible, make_trajectory
+        try:
+            check_feasible(make_trajectory(self.trajectory), self.robot, self.duration_s)
+        except FieldError as exc:
+            if self.speed_check == "warn":
+                return replace(self, warnings=(f"trajectory: {exc.value} exceeds robot.top_speed = "
+                                               f"{self.robot.top_speed} m/s (accepted: speed_check: warn)",))
+            raise ConfigError(f"{sources.of('trajectory')}: trajectory.{exc.key}: {exc.value}: expected {exc.expected}") from None
+        return self
 
     def to_dict(self) -> dict:
         d = to_plain(self)
@@ -533,18 +363,35 @@ class Scenario:
         return d
 
 
-SECTIONS = ("robot", "controller", "trajectory", "terrain", "plant", "initial", "sensors", "bus", "runtime", "firmware")
+ENTRY_POINT_GROUP = "rtctl.scenario"
 
 
-def compose(path: str | Path) -> tuple[dict, Sources, Path]:
-    """Read a scenario file and inline its section files; remember where each came from."""
+def scenario_class(keys=()) -> type[Scenario]:
+    """The scenario type a file with top-level ``keys`` loads into: :class:`Scenario`, or, when
+    some key is not one of its own, the subclass a package installed alongside registers under
+    the entry point group ``rtctl.scenario`` (the simulator: its plant, sensors and events) --
+    found by metadata, never imported by name, and not loaded for a robot's own file."""
+    own = {f.name for f in dataclasses.fields(Scenario) if f.init}
+    if all(k in own for k in keys):
+        return Scenario
+    from importlib.metadata import entry_points
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        cls = ep.load()
+        if isinstance(cls, type) and issubclass(cls, Scenario):
+            return cls
+    return Scenario     # the unknown keys are then reported as such
+
+
+def compose(path: str | Path, cls: type[Scenario] = Scenario) -> tuple[dict, Sources, Path]:
+    """Read a scenario file and inline the section files of ``cls``'s sections; remember where
+    each came from."""
     path = Path(path)
     tree = load_yaml(path)
     if not isinstance(tree, dict):
         raise ConfigError(f"{path}: <top>: {tree!r}: expected a mapping (a scenario)")
     sources = Sources(str(path))
     base = path.parent
-    for section in SECTIONS:
+    for section in cls.SECTIONS:
         ref = tree.get(section)
         extra = {}
         if isinstance(ref, dict) and "include" in ref:   # {include: FILE, key: value, ...}
@@ -561,10 +408,9 @@ def compose(path: str | Path) -> tuple[dict, Sources, Path]:
             sources.set(section, str(sub))
             for key in _keypaths(extra, section):
                 sources.set(key, str(path))
-            if section == "terrain":
-                tree["terrain"].setdefault("file", "")
-                if tree["terrain"]["file"]:
-                    tree["terrain"]["file"] = str((sub.parent / tree["terrain"]["file"]).resolve())
+            key = cls.SECTION_PATHS.get(section)
+            if key and tree[section].get(key):
+                tree[section][key] = str((sub.parent / tree[section][key]).resolve())
     bus = tree.get("bus")
     if isinstance(bus, dict) and isinstance(bus.get("dbc"), str) and bus["dbc"]:   # relative to the file that sets it
         bus["dbc"] = str((Path(sources.of("bus.dbc")).parent / bus["dbc"]).resolve())
@@ -604,30 +450,15 @@ def _keypaths(d: dict, prefix: str):
             yield f"{prefix}.{k}"
 
 
-def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
-    """Load, compose, override, check. Raises ConfigError with a precise message."""
-    tree, sources, base = compose(path)
+def load_scenario(path: str | Path, overrides: list[str] | tuple[str, ...] = (), cls: type[Scenario] | None = None) -> Scenario:
+    """Load, compose, override, check into ``cls`` (default: :func:`scenario_class`). Raises
+    ConfigError with a precise message."""
+    if cls is None:
+        top = load_yaml(Path(path))
+        cls = scenario_class(top if isinstance(top, dict) else ())
+    tree, sources, base = compose(path, cls)
     tree.setdefault("name", Path(path).stem)
     for assignment in overrides:
         apply_override(tree, assignment, sources)
-    scenario = build_dataclass(Scenario, tree, "", sources)
-    scenario = replace(scenario, base_dir=str(base))
-    if scenario.bus.dbc and not Path(scenario.bus.dbc).is_file():
-        raise ConfigError(f"{sources.of('bus.dbc')}: bus.dbc: {scenario.bus.dbc!r}: expected the path of a DBC file "
-                          f"(empty: the shipped atrv2.dbc)")
-    # Trajectory feasibility needs the robot: checked here so the error names the trajectory.
-    from .trajectory import check_feasible, make_trajectory
-    try:
-        check_feasible(make_trajectory(scenario.trajectory), scenario.robot, scenario.duration_s)
-    except FieldError as exc:
-        if scenario.speed_check == "warn":
-            return replace(scenario, warnings=(f"trajectory: {exc.value} exceeds robot.top_speed = "
-                                               f"{scenario.robot.top_speed} m/s (accepted: speed_check: warn)",))
-        raise ConfigError(f"{sources.of('trajectory')}: trajectory.{exc.key}: {exc.value}: expected {exc.expected}") from None
-    if scenario.terrain.kind == "grid":
-        from .terrain import load_grid
-        try:
-            load_grid(scenario.terrain.file)
-        except (OSError, ValueError) as exc:
-            raise ConfigError(f"{sources.of('terrain')}: terrain.file: {scenario.terrain.file!r}: expected a readable grid CSV ({exc})") from None
-    return scenario
+    scenario = build_dataclass(cls, tree, "", sources)
+    return replace(scenario, base_dir=str(base)).validate(sources)

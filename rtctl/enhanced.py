@@ -39,7 +39,7 @@ import math
 from .adaptation import ParameterEstimator
 from .config import Controller as ControllerConfig, Robot
 from .controller import TrackingController
-from .model import resistive_forces
+from .model import resistive_forces, wrap_angle
 
 
 class Predictor:
@@ -129,7 +129,7 @@ class Predictor:
             return
         past = self._past(t_m)
         nu = [y[i] - past[i] for i in range(6)]
-        nu[2] = (nu[2] + math.pi) % (2 * math.pi) - math.pi
+        nu[2] = wrap_angle(nu[2])
         # A fresh measurement's velocities are blended with the model's (they carry the skid's
         # fast dynamics, which the model smooths); an old one's are taken whole, since the model
         # has run open loop for the whole age (a blend there made 80-100 ms diverge).

@@ -11,6 +11,17 @@ from dataclasses import dataclass
 from .config import Robot
 
 
+
+def wheel_odometry(left: float, right: float, r: float, t: float) -> tuple[float, float]:
+    """(vx, w) from the left and right wheel speeds (rad/s) of wheels of radius ``r`` on a half
+    track ``t``: the no-slip kinematics, which is what odometry can know."""
+    return r * (left + right) / 2, r * (right - left) / (2 * t)
+
+
+def wrap_angle(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
 @dataclass(frozen=True)
 class ForceCoefficients:
     """Load-sharing constants of (3)-(5), computed once from the robot data."""

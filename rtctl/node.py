@@ -21,6 +21,7 @@ import can
 from .can.codec import (ESTIMATE_MESSAGES, RAW_SENSOR_MESSAGES, DriveStatus, EstimateAssembler, FaultCode,
                         wrapped_age)
 from .flightlog import NS, encode_tick_parts
+from .model import wheel_odometry
 from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
 from .supervisor import FAULT, INIT, RUNNING, STATE_NAMES, STOPPED, WAIT_ESTIMATE, ZERO4, Supervisor  # noqa: F401
 from .transport import Transport
@@ -78,8 +79,8 @@ class ControllerNode:
         self.estop_id = codec.frame_id("EStop")
         self.sync_id = codec.frame_id("Sync")
         self.drive_id = codec.frame_id("DriveStatus")
-        # sensors.mode: raw -- the controller fuses GPS, gyro and wheel speeds itself
-        self.raw = scenario.sensors.mode == "raw"
+        # controller.input: raw -- the controller fuses GPS, gyro and wheel speeds itself
+        self.raw = scenario.controller.input == "raw"
         self.raw_ids = frozenset(codec.frame_id(n) for n in RAW_SENSOR_MESSAGES)
         self.joiner = RawSensorJoiner()
         self.wheel_r, self.track_t = scenario.robot.r, scenario.robot.t
@@ -215,8 +216,7 @@ class ControllerNode:
             return
         _, gyro, w1, w2, w3, w4 = joined
         left, right = 0.5 * (w1 + w4), 0.5 * (w2 + w3)
-        r = self.wheel_r
-        pred.raw(now, gyro, r * (left + right) / 2, r * (right - left) / (2 * self.track_t))
+        pred.raw(now, gyro, *wheel_odometry(left, right, self.wheel_r, self.track_t))
         self.est_new_tick = self.tick_count    # a fresh sample: the raw-mode "estimate"
         self.raw_time = now
 

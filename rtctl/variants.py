@@ -46,7 +46,7 @@ def make_controller(scenario, initial_state=None):
     robot, traj_cfg = scenario.robot, scenario.trajectory
     from .trajectory import make_trajectory
     traj = make_trajectory(traj_cfg)
-    raw = scenario.sensors.mode == "raw"
+    raw = scenario.controller.input == "raw"
     if c.variant == "enhanced":
         ctrl = EnhancedController(robot, c, traj, scenario.initial.xi)
     elif raw:

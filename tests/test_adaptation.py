@@ -16,10 +16,11 @@ import pytest
 
 from firmware_sim.plant import FullPlant
 from rtctl.adaptation import ParameterEstimator
-from rtctl.config import Adaptation, Plant, Robot, load_scenario
+from rtctl.config import Adaptation, Robot
+from firmware_sim.config import Plant, load_scenario
 from rtctl.configio import ConfigError
-from rtctl.sim import build, simulate
-from rtctl.terrain import ConstantSoil
+from firmware_sim.sim import build, simulate
+from firmware_sim.terrain import ConstantSoil
 
 from conftest import ROOT, SCENARIOS
 
@@ -135,7 +136,7 @@ def test_straight_line_with_measurement_noise_does_not_move_the_estimates():
 # ----------------------------------------------------------------------------- the closed loop
 
 class Estimates:
-    """A recorder (rtctl.sim's tick interface) keeping the adapted (m, I, mu, f_r) of each tick."""
+    """A recorder (firmware_sim.sim's tick interface) keeping the adapted (m, I, mu, f_r) of each tick."""
 
     def __init__(self):
         self.rows = []

@@ -16,8 +16,8 @@ import can
 import cantools
 import pytest
 
-from rtctl.config import load_scenario
-from rtctl.sim import simulate
+from firmware_sim.config import load_scenario
+from firmware_sim.sim import simulate
 
 from conftest import CONFIG, SCENARIOS
 from hil import HAS_VCAN, Run, wait_for
@@ -47,7 +47,7 @@ def start_candump(path):
     """candump -L into a file; returns once it provably records (probe frames)."""
     fh = open(path, "w")
     # line-buffered, so that what candump has seen is in the file when we look
-    proc = subprocess.Popen(["stdbuf", "-oL", "candump", "-L", "vcan0"], stdout=fh, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(["stdbuf", "-oL", "candump", "-r", str(1 << 23), "-L", "vcan0"], stdout=fh, stderr=subprocess.DEVNULL)
     bus = can.Bus(interface="socketcan", channel="vcan0", ignore_config=True)
     try:
         def seen():

@@ -36,7 +36,7 @@ def test_demo_runs_the_paper_scenario_over_the_virtual_bus():
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["transport"].startswith("python-can virtual") and out["controller_state"] == "RUNNING"
-    from rtctl.config import load_scenario
-    from rtctl.sim import simulate
+    from firmware_sim.config import load_scenario
+    from firmware_sim.sim import simulate
     ref = simulate(load_scenario(SCENARIOS / "paper.yaml", ["duration_s=12"]), wire=True)
     assert out["rms_error_m"] == ref.rms_error_m   # the bus run is the in-process run, bit for bit

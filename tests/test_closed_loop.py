@@ -2,8 +2,8 @@
 import functools
 import math
 
-from rtctl.config import load_scenario
-from rtctl.sim import simulate
+from firmware_sim.config import load_scenario
+from firmware_sim.sim import simulate
 
 from conftest import SCENARIOS
 

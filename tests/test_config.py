@@ -3,7 +3,7 @@ import textwrap
 
 import pytest
 
-from rtctl.config import load_scenario
+from firmware_sim.config import load_scenario
 from rtctl.configio import ConfigError
 
 from conftest import SCENARIOS

@@ -5,15 +5,16 @@ import statistics
 import pytest
 
 from firmware_sim.sensors import EstimateStream
-from rtctl.config import Controller, load_scenario
+from rtctl.config import Controller
+from firmware_sim.config import load_scenario
 from rtctl.enhanced import Predictor
-from rtctl.sim import build, simulate
+from firmware_sim.sim import build, simulate
 
 from conftest import SCENARIOS
 
 
 def closed_loop_with_truth(scenario, t_from=1.0):
-    """Run the loop as rtctl.sim does, returning the predictor's error against the truth."""
+    """Run the loop as firmware_sim.sim does, returning the predictor's error against the truth."""
     ctrl, plant, _, _ = build(scenario)
     T = scenario.controller.period
     sens = EstimateStream(scenario.sensors.estimates, scenario.events, scenario.sensors.seed, T)

@@ -28,7 +28,7 @@ from rtctl.can.bus import BusConfig
 from rtctl.can.codec import (Codec, ControllerState, DriveFault, DriveStatus, EStopSource, EstimateAssembler,
                              FaultCode)
 from rtctl.clock import MONOTONIC, NS, ManualClock
-from rtctl.config import Event, load_scenario
+from firmware_sim.config import Event, load_scenario
 from rtctl.controller import TrackingController
 from rtctl.recorder import Recorder
 from rtctl.trajectory import make_trajectory
@@ -527,12 +527,12 @@ def test_realtime_loop_paces_and_trips_the_watchdog(rig):
     assert r.node.plant.applied == [0.0] * 4
 
 
-# ----------------------------------------------------------------------------- against rtctl.sim
+# ----------------------------------------------------------------------------- against firmware_sim.sim
 
 def test_bus_run_matches_the_in_process_sim(rig):
     """The real controller answering over the bus tracks like the in-process loop (the
     differences are the wire's quantization: 0.1 mm, 1e-4 rad, 1 mm/s, 0.005 N m)."""
-    from rtctl.sim import simulate
+    from firmware_sim.sim import simulate
     sc = scenario(overrides=["duration_s=6", "settle_s=4"])
     r = rig(sc)
     ctrl = TrackingController(sc.robot, sc.controller, make_trajectory(sc.trajectory), sc.initial.xi)

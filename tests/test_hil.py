@@ -11,8 +11,8 @@ import warnings
 import pytest
 import yaml
 
-from rtctl.config import load_scenario
-from rtctl.sim import simulate
+from firmware_sim.config import load_scenario
+from firmware_sim.sim import simulate
 
 from conftest import ROOT, SCENARIOS
 from hil import EMULATED, TRANSPORTS, TRANSPORTS_LONG, Run, messages, wait_for

@@ -273,7 +273,7 @@ def test_a_failing_bus_stops_the_controller_with_a_bus_error(tmp_path):
     """Through the real loop and ControllerNode, on a simulated clock: a bus that raises on
     receive while RUNNING is a BUS_ERROR fault and a safe stop, and the flight record says so."""
     from rtctl.can.codec import Codec, Estimate, FaultCode, Transmitter
-    from rtctl.config import load_scenario
+    from firmware_sim.config import load_scenario
     from rtctl.node import ControllerNode
     from rtctl.recorder import Recorder
 
@@ -362,7 +362,7 @@ def test_rtctl_run_sync_warns_when_it_polls_at_sched_fifo_under_rt_throttling(mo
     import rtctl.loop as loop
     from rtctl.cli.common import scenario_path
     from rtctl.cli.run import run_node
-    from rtctl.config import load_scenario
+    from firmware_sim.config import load_scenario
     ran = []
     monkeypatch.setattr(loop, "fifo_priority", lambda: priority)
     monkeypatch.setattr(loop, "rt_throttle", lambda: (950000, 1000000))

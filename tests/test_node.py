@@ -5,7 +5,7 @@ import can
 import pytest
 
 from rtctl.can.codec import Codec, ControllerState, CtrlStatus, Estimate, FaultCode, Transmitter
-from rtctl.config import load_scenario
+from firmware_sim.config import load_scenario
 from rtctl.node import ControllerNode
 
 from conftest import SCENARIOS

@@ -13,7 +13,7 @@ import pytest
 
 from conftest import CONFIG, ROOT
 from rtctl.can.codec import DEFAULT_DBC, Codec
-from rtctl.config import load_scenario
+from firmware_sim.config import load_scenario
 from rtctl.configio import ConfigError
 from rtctl.flightlog import run_attachments
 from rtctl import resources
@@ -244,7 +244,7 @@ def test_the_service_restarts_on_what_rtctl_run_documents():
 
 
 def test_shipped_sweeps_by_name_and_a_sweep_of_ones_own_on_a_shipped_scenario(tmp_path):
-    from rtctl.sweep import load_sweep
+    from firmware_sim.sweep import load_sweep
     p = cli("sweep", "smoke", "--dry-run", cwd=tmp_path)
     assert p.returncode == 0 and len(p.stdout.splitlines()) == 8, p.stderr      # 2 x 2 x 2 points
     p = cli("sweep", "smok", "--dry-run", cwd=tmp_path)

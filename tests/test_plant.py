@@ -5,10 +5,11 @@ import random
 import pytest
 
 from firmware_sim.plant import FullPlant, ReducedPlant
-from rtctl.config import Plant, Robot, load_scenario
+from rtctl.config import Robot
+from firmware_sim.config import Plant, load_scenario
 from rtctl.model import ForceCoefficients, resistive_forces
-from rtctl.sim import simulate
-from rtctl.terrain import ConstantSoil
+from firmware_sim.sim import simulate
+from firmware_sim.terrain import ConstantSoil
 
 from conftest import SCENARIOS
 
@@ -74,7 +75,7 @@ def test_drives_saturate_whatever_they_are_sent():
 def test_in_a_tracked_turn_the_icr_leaves_d0_for_the_front_axle():
     """Nothing enforces vy + d0 w = 0 on the full plant: with b > a and Coulomb friction the
     ICR x_c = -vy/w drifts from d0 towards the front axle a in a turn (a 5 m circle at 1 m/s)."""
-    from rtctl.sim import build
+    from firmware_sim.sim import build
     sc = load_scenario(SCENARIOS / "circle.yaml", ["terrain.kind=constant"])
     ctrl, plant, _, _ = build(sc)
     T = sc.controller.period
@@ -109,7 +110,7 @@ def test_halving_the_plant_step_changes_the_paper_path_by_under_1cm():
 
 
 class _PythonSoil:
-    """Any soil object that is not one of rtctl.terrain's: the plant takes its generic RK4 path."""
+    """Any soil object that is not one of firmware_sim.terrain's: the plant takes its generic RK4 path."""
 
     def __init__(self, soil):
         self.inner = soil
@@ -120,7 +121,7 @@ class _PythonSoil:
 
 @pytest.mark.parametrize("terrain", ["constant", "grid"])
 def test_the_compiled_rk4_kernel_is_the_generic_rk4_to_the_bit(terrain):
-    from rtctl.terrain import make_terrain
+    from firmware_sim.terrain import make_terrain
     scen = load_scenario(SCENARIOS / ("paper.yaml" if terrain == "grid" else "paper-constant.yaml"))
     soil = make_terrain(scen.terrain)
     start = (1.0, 2.0, 0.3, 0.5, 0.2, -1.0)

@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from conftest import CONFIG, ROOT, SCENARIOS
-from rtctl import sweep as sw
-from rtctl.config import load_scenario
+from firmware_sim import sweep as sw
+from firmware_sim.config import load_scenario
 from rtctl.configio import ConfigError
 
 SMOKE = CONFIG / "sweeps" / "smoke.yaml"
@@ -122,7 +122,7 @@ def test_rows_are_the_scenario_summaries(smoke, local_rows):
     s, pts = smoke
     assert [r["index"] for r in local_rows] == list(range(8))
     assert all(r["error"] is None for r in local_rows)
-    from rtctl.sim import simulate
+    from firmware_sim.sim import simulate
     direct = simulate(load_scenario(s.scenario, pts[3].overrides)).summary()
     assert {k: local_rows[3][k] for k in direct} == direct
     assert any(r["diverged"] for r in local_rows) and math.isinf(next(r for r in local_rows if r["diverged"])["rms_error_m"])
@@ -190,7 +190,7 @@ def test_cli_json_and_table(tmp_path):
 # -- torque_hp_rms_nm: slow torque reversals -----------------------------------------------------
 
 def hp_rms(signal, period=0.002, duration=20.0, settle=10.0):
-    from rtctl.sim import SideTorqueHighPass
+    from firmware_sim.sim import SideTorqueHighPass
     hp = SideTorqueHighPass(period, settle)
     for k in range(int(round(duration / period))):
         t = k * period
@@ -212,7 +212,7 @@ def test_torque_high_pass_sees_a_slow_swing_and_not_a_steady_torque():
 
 
 def test_torque_high_pass_reads_the_paper_variants_s_bend_swings():
-    from rtctl.sim import simulate
+    from firmware_sim.sim import simulate
     r = simulate(load_scenario(SCENARIOS / "paper.yaml", ["controller.variant=paper"]))
     assert not r.diverged and "torque_hp_rms_nm" in r.summary()
     # a swing of tens of N m at about 1.5 Hz: tick-to-tick steps of ~2 N m, tens of N m above 0.5 Hz
@@ -321,7 +321,7 @@ def test_a_mixed_random_sweep_runs_records_and_reproduces(tmp_path):
     s = sw.load_sweep(p)
     pts = sw.points(s)
     rows = sw.execute(s, pts, workers=1)
-    from rtctl.sim import simulate
+    from firmware_sim.sim import simulate
     r = rows[3]
     assert (r["draw"], r["variant"], r["scenario"]) == (1, "enhanced", "spline-from-rest")
     assert r["plant.robot.m"] == r["plant_mass_scale"] * 116.0 and r["cpu_s"] > 0

@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from rtctl.config import Terrain
-from rtctl.terrain import GridSoil, make_terrain
+from firmware_sim.config import Terrain
+from firmware_sim.terrain import GridSoil, make_terrain
 
 from conftest import CONFIG
 

@@ -3,7 +3,9 @@ import math
 
 import pytest
 
-from rtctl.config import Trajectory, load_scenario
+from rtctl.config import Trajectory
+
+from firmware_sim.config import load_scenario
 from rtctl.trajectory import CubicSpline, make_trajectory
 
 from conftest import CONFIG

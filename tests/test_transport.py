@@ -10,7 +10,7 @@ from firmware_sim.events import EventSchedule
 from firmware_sim.faults import FaultyBus
 from rtctl.can.bus import EchoFilter
 from rtctl.can.codec import Codec, ControllerState, DriveFault, TorqueSet
-from rtctl.config import Event
+from firmware_sim.config import Event
 from rtctl.transport import Transport
 from peers import recv_valid
 

@@ -18,8 +18,8 @@ import statistics
 import time
 from pathlib import Path
 
-from rtctl.config import load_scenario
-from rtctl.sim import build, simulate
+from firmware_sim.config import load_scenario
+from firmware_sim.sim import build, simulate
 
 PAPER = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "paper.yaml"
 

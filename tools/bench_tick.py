@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 
-from rtctl.config import load_scenario  # noqa: E402
+from firmware_sim.config import load_scenario  # noqa: E402
 
 GROUP = "ff11:7079:7468:6f6e:6465:6d6f:6d63:6175"
 BIN = Path(sys.executable).parent

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from rtctl.config import load_scenario
-from rtctl.sim import simulate
+from firmware_sim.config import load_scenario
+from firmware_sim.sim import simulate
 
 SC = Path(__file__).resolve().parent.parent / "config" / "scenarios"
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from rtctl.can.bus import EchoFilter, make_bus, scenario_bus_config, tick_messages  # noqa: E402
 from rtctl.can.codec import ESTIMATE_MESSAGES, Codec, ControllerState, Transmitter  # noqa: E402
 from rtctl.cli.common import scenario_path  # noqa: E402
-from rtctl.config import load_scenario  # noqa: E402
+from firmware_sim.config import load_scenario  # noqa: E402
 from rtctl.loop import RealtimeSettings, percentiles, poll_budget_s, recv_polling  # noqa: E402
 
 

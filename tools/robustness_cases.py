@@ -47,9 +47,9 @@ CASES = {
 
 def run(job):
     name, overrides = job
-    from rtctl.config import load_scenario
+    from firmware_sim.config import load_scenario
     from rtctl.resources import scenario_file
-    from rtctl.sim import simulate
+    from firmware_sim.sim import simulate
     r = simulate(load_scenario(scenario_file("paper"), overrides))
     return name, r
 

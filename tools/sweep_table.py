@@ -8,7 +8,7 @@ import argparse
 import json
 import sys
 
-from rtctl.sweep import HeatmapSpec, markdown_table
+from firmware_sim.sweep import HeatmapSpec, markdown_table
 
 
 def main(argv: list[str] | None = None) -> int:

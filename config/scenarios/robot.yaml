@@ -7,7 +7,6 @@ speed_check: warn
 robot: ../robot/atrv2.yaml
 controller: {include: ../controller/paper.yaml, variant: enhanced}
 trajectory: ../trajectories/paper.yaml
-terrain: ../terrain/reference.yaml   # only for the in-process simulator; the robot has real soil
 initial: {X: 0.0, Y: 0.0, theta_deg: 10.0, vx: 0.0, vy: 0.0, w: 0.0}
 bus: {interface: socketcan, channel: can0, bitrate: 1000000}
 runtime:

@@ -34,6 +34,7 @@ from enum import IntEnum
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, NamedTuple, Sequence
 
+from ..model import wrap_angle
 from ..resources import dbc_path
 from .e2e import COUNTER_MODULO, TxCounters, crc_constant, position_tables
 
@@ -617,7 +618,7 @@ class Transmitter:
         taken modulo their signals' wraps (``codec.limits``)."""
         enc, nxt, ids = self.codec.encode, self.counters.next, self._est_ids
         seq = est.seq % self._seq_modulo
-        theta = (est.theta + math.pi) % (2 * math.pi) - math.pi
+        theta = wrap_angle(est.theta)
         return [
             (ids[0], enc("EstimateX", (seq, est.x, est.vx), nxt(ids[0]))),
             (ids[1], enc("EstimateY", (seq, est.y, est.vy), nxt(ids[1]))),

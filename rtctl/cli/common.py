@@ -54,11 +54,12 @@ def dbc_overrides(args) -> list[str]:
     return [f"bus.dbc={json.dumps(str(Path(dbc).resolve()))}"] if dbc else []
 
 
-def load(args):
-    """Load the scenario or print the config error and return None."""
+def load(args, cls=None):
+    """Load the scenario (into ``cls``: rtctl.config.load_scenario) or print the config error
+    and return None."""
     from ..config import load_scenario
     try:
-        return load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)])
+        return load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)], cls=cls)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return None

@@ -2,10 +2,12 @@
 lock-step on python-can's in-process ``virtual`` bus; prints the summary."""
 from __future__ import annotations
 
-from .common import print_summary
+from rtctl.cli.common import print_summary
 
 KEYS = ("scenario", "duration_s", "rate_hz", "settle_s", "rms_error_m", "max_error_m", "final_error_m",
         "peak_motor_torque_nm", "saturation_fraction", "diverged", "ticks")
+
+HELP = "Run the paper scenario and print the summary."
 
 
 def add_arguments(parser) -> None:
@@ -19,10 +21,11 @@ def run(args) -> int:
     import sys
     import time
 
+    from rtctl.configio import ConfigError
+    from rtctl.resources import shipped
+
     from ..config import load_scenario
-    from ..configio import ConfigError
     from ..embedded import run_embedded
-    from ..resources import shipped
     try:
         scenario = load_scenario(shipped("scenarios", "paper.yaml"), args.overrides)
     except ConfigError as exc:

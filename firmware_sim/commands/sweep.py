@@ -11,8 +11,10 @@ import sys
 import time
 from pathlib import Path
 
-from ..configio import ConfigError
-from .common import add_scenario_arguments, sweep_path
+from rtctl.cli.common import add_scenario_arguments, sweep_path
+from rtctl.configio import ConfigError
+
+HELP = "Run a scenario over a grid or random sample of overrides in parallel (local pool or Dask)."
 
 
 class Progress:

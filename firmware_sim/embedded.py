@@ -15,13 +15,14 @@ def run_embedded(scenario, ctl_log=None, sim_log=None) -> tuple[dict, dict]:
     """Run the scenario over a virtual bus; returns (controller stats, simulator summary)."""
     import can
 
-    from firmware_sim.node import FirmwareNode, run_lockstep as sim_lockstep
-    from .can.codec import DEFAULT_DBC, Codec
-    from .flightlog import run_attachments, run_metadata
-    from .loop import run_lockstep
-    from .node import ControllerNode
-    from .recorder import Recorder
-    from .transport import Transport
+    from rtctl.can.codec import DEFAULT_DBC, Codec
+    from rtctl.flightlog import run_attachments, run_metadata
+    from rtctl.loop import run_lockstep
+    from rtctl.node import ControllerNode
+    from rtctl.recorder import Recorder
+    from rtctl.transport import Transport
+
+    from .node import FirmwareNode, run_lockstep as sim_lockstep
 
     channel = f"rtctl-embedded-{os.getpid()}-{id(scenario)}"
     scenario = replace(scenario, bus=replace(scenario.bus, interface="virtual", channel=channel))

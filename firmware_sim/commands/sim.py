@@ -1,7 +1,9 @@
 """`rtctl sim SCENARIO`: controller and plant in one process on a simulated clock."""
 from __future__ import annotations
 
-from .common import add_scenario_arguments, load, print_summary
+from rtctl.cli.common import add_scenario_arguments, load, print_summary
+
+HELP = "Run a scenario in-process (controller and plant on a simulated clock)."
 
 
 def add_arguments(parser) -> None:
@@ -25,7 +27,8 @@ def run_sim(scenario, log_path=None, wire=False):
 
 
 def run(args) -> int:
-    scenario = load(args)
+    from ..config import SimScenario
+    scenario = load(args, SimScenario)
     if scenario is None:
         return 2
     result = run_sim(scenario, args.log, args.wire)

@@ -25,7 +25,7 @@ from typing import Any, Callable, Literal
 
 import yaml
 
-from .configio import ConfigError, FieldError, Sources, build_dataclass, error, load_yaml
+from rtctl.configio import ConfigError, FieldError, Sources, build_dataclass, error, load_yaml
 from .sim import SUMMARY_KEYS
 
 # Convenience axes: one name in the spec, several scenario keys (set to the same value).
@@ -191,7 +191,7 @@ def _scenario_path(ref: str, base: Path, sources: Sources, where: str) -> Path:
     """A scenario relative to the spec's folder, else a shipped scenario by name."""
     scenario = (base / ref).resolve()
     if not scenario.is_file() and not Path(ref).is_absolute():   # a shipped scenario by name
-        from .resources import scenario_file
+        from rtctl.resources import scenario_file
         scenario = scenario_file(str(Path(ref).with_suffix(""))) or scenario_file(Path(ref).stem) or scenario
     if not scenario.is_file():
         raise error(sources, where, ref, f"the path of a scenario YAML relative to the spec file ({scenario} "

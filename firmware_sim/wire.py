@@ -6,7 +6,7 @@ heading wrap, same measurement-time resolution.
 """
 from __future__ import annotations
 
-from .codec import Codec, ControllerState, Estimate, EstimateAssembler, Transmitter
+from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, Transmitter
 
 
 class WireModel:
