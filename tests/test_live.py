@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 import uuid
+from pathlib import Path
 
 import can
 import pytest
@@ -390,11 +391,21 @@ def _wait_line(proc, timeout=WAIT * 3) -> str:
 def test_rtctl_live_across_processes_on_udp_multicast(codec):
     group, port = unique_group(), free_udp_port()
     bus_args = ["--interface", "udp_multicast", "--channel", group, "--set", f"bus.extra.port={port}"]
-    proc = subprocess.Popen([*live_cmd(), "paper", *bus_args, "--port", "0"], cwd=ROOT, text=True,
+    cpus = sorted(os.sched_getaffinity(0))
+    # the controller pinned to a CPU (runtime.cpu, as the robot's scenario does): the view keeps off it
+    pin = ["--set", f"runtime.cpu={cpus[0]}"] if len(cpus) > 1 else []
+    proc = subprocess.Popen([*live_cmd(), "paper", *bus_args, *pin, "--port", "0"], cwd=ROOT, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         line = _wait_line(proc)
         assert f"udp_multicast {group} port {port}" in line
+        # niced (--nice 10 by default) and, with another CPU, off the controller's, all its threads
+        for task in Path(f"/proc/{proc.pid}/task").iterdir():
+            stat = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            assert int(stat[16]) == min(19, os.nice(0) + 10), f"thread {task.name} not niced"
+            if pin:
+                allowed = (task / "status").read_text().split("Cpus_allowed_list:")[1].split()[0]
+                assert str(cpus[0]) not in _cpu_list(allowed), f"thread {task.name} on the controller's CPU"
         url = line.rsplit(" ", 1)[-1].strip()
         assert url.startswith("ws://127.0.0.1:")
         c = FoxgloveClient(url)
@@ -429,6 +440,15 @@ def test_rtctl_live_across_processes_on_udp_multicast(codec):
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def _cpu_list(text: str) -> set[str]:
+    """/proc's "0-2,5" as {"0", "1", "2", "5"}."""
+    out = set()
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out.update(str(i) for i in range(int(a), int(b or a) + 1))
+    return out
 
 
 def _run_live(args, env=None, timeout=WAIT * 6):

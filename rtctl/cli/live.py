@@ -85,13 +85,10 @@ def _serve(scenario, args, stop) -> int:
     from ..can.codec import DEFAULT_DBC, Codec
     from ..live import LiveServer, enlarge_receive_buffer
 
-    # before the server starts: its threads inherit both
-    if args.nice:
-        os.nice(args.nice)
     ctl_cpu = scenario.runtime.cpu
     others = sorted(os.sched_getaffinity(0) - {ctl_cpu}) if ctl_cpu is not None else []
-    if others:      # off the controller's own CPU (runtime.cpu), where there is another
-        os.sched_setaffinity(0, others)
+    # off the controller's own CPU (runtime.cpu) where there is another, and niced
+    _step_aside(args.nice, others)
     bus_cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
     try:
@@ -116,6 +113,21 @@ def _serve(scenario, args, stop) -> int:
     finally:
         bus.shutdown()
     return 0
+
+
+def _step_aside(nice: int, cpus: list[int]) -> None:
+    """``nice`` and the CPU set ``cpus`` (none: unchanged) for every thread this process has (on
+    Linux both are per thread; a library may have started some, e.g. OpenBLAS at numpy's import);
+    the threads started later (the server's) inherit them from the main thread."""
+    tids = [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
+    for tid in tids:
+        try:
+            if nice:
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + nice))
+            if cpus:
+                os.sched_setaffinity(tid, cpus)
+        except (ProcessLookupError, PermissionError):   # a thread that ended meanwhile
+            pass
 
 
 def _why(exc: Exception, cfg) -> str:
