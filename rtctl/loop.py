@@ -331,7 +331,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
     period = int(round(period_s * NS))
     now_ns, sleep_to = clock.now_ns, clock.sleep_until_ns
     recv = bus.recv
-    receive = node.receive
+    receive, write = node.receive, node.io.write
     spin = spin_us * 1000
     rx = SlackReceiver(bus, receive, on_error=getattr(node, "receive_failed", None), clock=clock,
                        thread=rx_thread) if rx_in_slack else None
@@ -360,13 +360,15 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 stop_seen = True
             if rx is not None:          # the frames were handled between ticks
                 with rx.lock:
-                    node.tick(now)
+                    frames = node.update(now)
+                    node.sent(now, frames, *write(frames))
             else:
                 msg = recv(0.0)
-                while msg is not None:  # drain everything that arrived since the last tick
+                while msg is not None:  # read: everything that arrived since the last tick
                     receive(msg, now)
                     msg = recv(0.0)
-                node.tick(now)
+                frames = node.update(now)                       # update
+                node.sent(now, frames, *write(frames))    # write
             done = now_ns()
             node.record(now, late / NS, (done - wake) / NS)
             next_deadline += period
@@ -436,7 +438,7 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     wall = time.time
     t_est = t_est_arrival = None
     n_rt = 0
-    validator = node.validator
+    validator, write = node.validator, node.io.write
     # write only until the simulator's next burst begins (recv_writing): the Sync ends a burst,
     # so a valid frame after the tick is the next one's
     writing, answer_from = writer, validator.accepted
@@ -467,7 +469,8 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
             node.request_stop()
             stop_seen = True
         t0 = now_ns()
-        node.tick(now, sync_tick=k)
+        frames = node.update(now, sync_tick=k)
+        node.sent(now, frames, *write(frames))
         t1 = now_ns()
         w1 = wall()
         node.record(now, None, (t1 - t0) / NS)

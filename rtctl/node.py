@@ -248,21 +248,21 @@ class ControllerNode:
         self._flush_events()
         return frames
 
-    # -- write
-    def write(self, now: float, frames: list) -> None:
-        """Send the period's frames; a failed send is a bus error (at once, in any state)."""
-        exc = self.io.send_frames(frames)
+    # -- write (the loop sends the frames update returned, then reports here)
+    def sent(self, now: float, frames: list, n: int, exc: Exception | None) -> None:
+        """The period's frames went out, ``n`` of them (``exc``: why the rest did not); a failed
+        send is a bus error (at once, in any state). Ends the period."""
         if exc is not None:
             self.send_failures += 1
             self.sup.on_bus_error(now, f"send failed: {exc}", running_only=False)
             self._flush_events()
-        n = self.io.sent
         self._sent = frames if n == len(frames) else frames[:n]   # logged by record(), after the tick
+        self.tick_count += 1
 
     def tick(self, now: float, sync_tick: int | None = None) -> None:
-        """update, then write: one control period for the loops."""
-        self.write(now, self.update(now, sync_tick))
-        self.tick_count += 1
+        """One whole period as the loops run it: update, send on the node's transport, sent."""
+        frames = self.update(now, sync_tick)
+        self.sent(now, frames, *self.io.write(frames))
 
     def record(self, now: float, lateness, compute) -> None:
         """Hand this tick's record to the recorder (after the loop measured the compute time)."""

@@ -69,6 +69,12 @@ class Transport:
         return self.assembler.feed(name, values)
 
     # -- send
+    def write(self, frames: Iterable[tuple[int, bytes]]) -> tuple[int, Exception | None]:
+        """The loops' write step: ``send_frames``, returning how many frames went out and the
+        exception that stopped the rest (None when all did)."""
+        exc = self.send_frames(frames)
+        return self.sent, exc
+
     def send_frames(self, frames: Iterable[tuple[int, bytes]]) -> Exception | None:
         """Send (ID, bytes) frames in order, each through the reusable Message of its ID (every
         python-can transport packs or copies a Message in send). None when all went out, else

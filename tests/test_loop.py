@@ -7,6 +7,7 @@ import itertools
 import queue
 import threading
 import time
+import types
 
 import can
 import pytest
@@ -144,7 +145,7 @@ def test_slack_receiver_never_holds_the_lock_while_it_waits_for_a_frame():
 
 
 class CountingNode:
-    """The loop's view of a node: receive, tick, record, stop flags. On a simulated clock each
+    """The loop's view of a node: receive, update, sent, record, stop flags. On a simulated clock each
     tick takes ``tick_ns`` of it (``slow``: {tick number: ns} for particular ones)."""
 
     def __init__(self, clock=None, tick_ns=0, slow=None):
@@ -167,15 +168,23 @@ class CountingNode:
     def request_stop(self):
         self.stopped = True
 
-    def tick(self, now):
+    def update(self, now, sync_tick=None):
         self.in_tick = True
         if self.clock is None:
             time.sleep(0.002)     # a tick that gives up the GIL: the receiver still must wait
         else:
             self.clock.advance(self.slow.get(self.ticks, self.tick_ns))
         self.tick_times.append(now)
+        return [(0x100, bytes([self.ticks % 256]))]
+
+    def sent(self, now, frames, n, exc):
+        assert n == len(frames) and exc is None
         self.ticks += 1
         self.in_tick = False
+
+    @property
+    def io(self):                 # the write step: a transport that takes every frame
+        return types.SimpleNamespace(write=lambda frames: (len(frames), None))
 
     def record(self, now, lateness, compute):
         assert lateness >= 0 and compute >= 0

@@ -156,7 +156,7 @@ def test_lockstep_runs_a_repeated_sync_once():
 
 def watched_sync_node(path, events, record_in_tick=False):
     """A lock-step Bench whose inline recorder notes ("write", backlog) in ``events`` and whose
-    tick notes ("tick", k) and ("tick done", k); ``record_in_tick``: the tick also queues a
+    tick (update ... sent) notes ("tick", k) and ("tick done", k); ``record_in_tick``: the tick also queues a
     record, so that a write inside it would show."""
     from rtctl.recorder import Recorder
 
@@ -167,15 +167,19 @@ def watched_sync_node(path, events, record_in_tick=False):
     rec = Inline(path, inline=True)
     b = Bench()
     b.node = ControllerNode(b.sc, CODEC, b.bus, recorder=rec, sync=True)
-    tick = b.node.tick
+    update, sent, k = b.node.update, b.node.sent, []
 
-    def watched_tick(now, sync_tick=None):
+    def watched_update(now, sync_tick=None):     # the tick begins
         events.append(("tick", sync_tick))
+        k.append(sync_tick)
         if record_in_tick:
             rec.put(rec._stats_ch, 0, {"t": 0.0})
-        tick(now, sync_tick=sync_tick)
-        events.append(("tick done", sync_tick))
-    b.node.tick = watched_tick
+        return update(now, sync_tick=sync_tick)
+
+    def watched_sent(*args):                     # ... and ends once its frames are out
+        sent(*args)
+        events.append(("tick done", k[-1]))
+    b.node.update, b.node.sent = watched_update, watched_sent
     return b, rec
 
 
@@ -273,7 +277,7 @@ def test_update_computes_the_frames_and_write_sends_them():
     assert [cid for cid, _ in frames] == [CODEC.frame_id(n) for n in
                                           ("TorqueCmd1", "TorqueCmd2", "TorqueCmd3", "TorqueCmd4", "CtrlStatus")]
     assert CtrlStatus(*CODEC.decode(*frames[-1])[2]).state == ControllerState.RUNNING == b.node.state
-    b.node.write(now, frames)
+    b.node.sent(now, frames, *b.node.io.write(frames))      # write: the transport, then the node
     got = []
     while (m := b.peer.recv(0.0)) is not None:
         got.append((m.arbitration_id, bytes(m.data)))
