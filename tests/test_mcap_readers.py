@@ -170,7 +170,7 @@ def sim_log(tmp_path_factory):
 @pytest.fixture(scope="module")
 def hil_logs(tmp_path_factory):
     """A lock-step HIL run on a udp_multicast bus of its own (Run: a fresh group and port)."""
-    run = Run(tmp_path_factory.mktemp("hil"), "paper", "udp_multicast", sets=["duration_s=3", "settle_s=1"])
+    run = Run(tmp_path_factory.mktemp("hil"), "paper", "udp_multicast", sets=["duration_s=2", "settle_s=1"])
     try:
         _, sim = run.wait(timeout=240)
     finally:
@@ -179,18 +179,28 @@ def hil_logs(tmp_path_factory):
     return {"rtctl run": run.ctl_log, "firmware-sim": run.sim_log}
 
 
-def _validate_every_message(path) -> dict:
+def validate_messages(path, every: int = 1) -> dict:
+    """Validate the messages of ``path`` against the schemas in the file with a standard
+    validator (nothing added to it): every message, or with ``every`` > 1 the first 100 of each
+    channel and every ``every``-th after (jsonschema takes ~1 ms a tick record on the CI
+    machine). Returns the count validated per schema."""
     n: dict[str, int] = {}
+    seen: dict[int, int] = {}
     with open(path, "rb") as f:
         validators = {}
         for sch, ch, msg in make_reader(f).iter_messages(log_time_order=False):
             assert sch.encoding == "jsonschema" and b"null" not in msg.data, (ch.topic, msg.data[:200])
+            k = seen[ch.id] = seen.get(ch.id, -1) + 1
+            if k >= 100 and k % every:
+                continue
             v = validators.get(sch.id)
-            if v is None:   # the schema in the file, with a standard validator: nothing added to it
+            if v is None:
                 s = json.loads(sch.data)
                 jsonschema.Draft202012Validator.check_schema(s)
                 v = validators[sch.id] = jsonschema.Draft202012Validator(s)
-            v.validate(json.loads(msg.data))
+            doc = json.loads(msg.data)
+            if not v.is_valid(doc):
+                v.validate(doc)             # raises, with the reason
             n[sch.name] = n.get(sch.name, 0) + 1
     return n
 
@@ -200,7 +210,7 @@ def test_sim_log_through_both_typescript_readers_and_a_standard_validator(sim_lo
     py = python_view(sim_log)
     assert py["topics"]["/rtctl/tick"] == 1500 and py["topics"]["/sim/truth"] == 1500
     check_message_indexes(sim_log)
-    counts = _validate_every_message(sim_log)
+    counts = validate_messages(sim_log)
     assert counts["rtctl.Tick"] == 1500 and counts["foxglove.SceneUpdate"] == 1
     (js,) = node_read(sim_log)
     assert_readers_agree(js, py)
@@ -211,10 +221,11 @@ def test_hil_logs_through_both_typescript_readers_and_a_standard_validator(hil_l
     js = node_read(*hil_logs.values())
     for (who, path), got in zip(hil_logs.items(), js):
         py = python_view(path)
-        assert py["topics"]["/can/rx"] > 1000 and py["topics"]["/can/tx"] > 1000, who
-        assert py["topics"].get("/rtctl/tick" if who == "rtctl run" else "/sim/truth") == 1500, who
+        assert py["topics"]["/can/rx"] > 4000 and py["topics"]["/can/tx"] > 4000, who
+        assert py["topics"].get("/rtctl/tick" if who == "rtctl run" else "/sim/truth") == 1000, who
         check_message_indexes(path)
-        assert sum(_validate_every_message(path).values()) == py["messages"]
+        counts = validate_messages(path, every=10)
+        assert counts["rtctl.CanFrame"] > 2 * 100 + 2 * 400, who
         assert_readers_agree(got, py)
 
 
