@@ -25,6 +25,7 @@ from typing import Any, Callable, Literal
 
 import yaml
 
+from rtctl.cli.common import json_ready
 from rtctl.configio import ConfigError, FieldError, Sources, build_dataclass, error, load_yaml
 from .sim import SUMMARY_KEYS
 
@@ -663,10 +664,6 @@ def _slug(v) -> str:
     return re.sub(r"[^\w.-]+", "_", str(v)).strip("_") or "none"
 
 
-def _json_value(v):
-    return None if isinstance(v, float) and math.isnan(v) else v   # inf stays (Infinity), as in `rtctl sim --json`
-
-
 def columns(sweep: Sweep) -> list[str]:
     """results.csv's columns (results.json's rows add scenario_file and overrides)."""
     return ["index", *(["draw"] if sweep.mode == "random" else []), *sweep.axis_names, *sweep.derived_keys,
@@ -686,7 +683,7 @@ def write_outputs(sweep: Sweep, rows: list[dict], out: Path, wall_s: float, plot
     doc = {"name": sweep.name, "spec": sweep.path, "scenario": sweep.scenario or dict(sweep.scenario_files), "mode": sweep.mode,
            "axes": {a.name: list(a.keys) for a in sweep.axes}, "fixed": list(sweep.fixed),
            "heatmap": None if sweep.heatmap is None else vars(sweep.heatmap), "wall_s": round(wall_s, 2),
-           "rows": [{c: _json_value(r.get(c)) for c in [*cols, "scenario_file", "overrides"]} for r in rows]}
+           "rows": [{c: json_ready(r.get(c)) for c in [*cols, "scenario_file", "overrides"]} for r in rows]}
     (out / "results.json").write_text(json.dumps(doc, indent=1, allow_nan=True) + "\n")
     table = markdown_table(rows, sweep.heatmap, sweep.axis_names, random=sweep.mode == "random")
     (out / "table.md").write_text(table)

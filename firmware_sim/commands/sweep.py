@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from rtctl.cli.common import add_scenario_arguments, sweep_path
+from rtctl.cli.common import add_scenario_arguments, json_ready, sweep_path
 from rtctl.configio import ConfigError
 
 HELP = "Run a scenario over a grid or random sample of overrides in parallel (local pool or Dask)."
@@ -86,7 +86,7 @@ def run(args) -> int:
         if r["error"]:
             print(f"error: point {r['index']}: {r['error']}", file=sys.stderr)
     if args.json:
-        print(json.dumps(summary, allow_nan=True))
+        print(json.dumps(json_ready(summary)))
     else:
         print((out / "table.md").read_text(), end="")
         print(f"\n{summary['points']} points in {summary['wall_s']:.1f} s, {summary['diverged']} diverged, "

@@ -65,21 +65,22 @@ def load(args, cls=None):
         return None
 
 
-def _clean(v):
-    """NaN -> None (JSON null), inside dicts and lists too; infinities stay (a diverged run)."""
+def json_ready(v):
+    """The one non-finite policy of our JSON outputs: NaN -> None (null: no value), inside dicts
+    and lists too; infinities stay (Infinity: a diverged run), which Python's json reads back."""
     if isinstance(v, float) and not math.isfinite(v):
         return None if math.isnan(v) else v
     if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
+        return {k: json_ready(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
+        return [json_ready(x) for x in v]
     return v
 
 
 def print_summary(summary: dict, as_json: bool, warnings=()) -> None:
     """One JSON object (``as_json``), or aligned ``key  value`` lines."""
     if as_json:
-        out = _clean(summary)
+        out = json_ready(summary)
         if warnings:
             out["warnings"] = list(warnings)
         print(json.dumps(out, allow_nan=True), flush=True)
@@ -91,7 +92,7 @@ def print_summary(summary: dict, as_json: bool, warnings=()) -> None:
         if isinstance(v, float):
             v = f"{v:.4f}"
         elif isinstance(v, dict) or isinstance(v, list) and any(isinstance(x, (dict, list)) for x in v):
-            v = json.dumps(_clean(v))
+            v = json.dumps(json_ready(v))
         elif isinstance(v, list):
             v = ", ".join(f"{x:.1f}" if isinstance(x, float) else str(x) for x in v)
         print(f"{k:<{width}}  {v}")
