@@ -135,18 +135,16 @@ class ChunkedWriter:
         Header(profile=profile, library=library).write(self._rb)
         self._emit()
 
-    def register_schema(self, name: str, encoding: str, data: bytes, id: int | None = None) -> int:
-        """A schema record, now; ``id``: keep a given id (a rewrite of another file), else the next."""
-        sid = len(self._schemas) + 1 if id is None else int(id)
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self._schemas) + 1
         schema = self._schemas[sid] = Schema(id=sid, name=name, encoding=encoding, data=data)
         schema.write(self._rb)
         self._emit()
         return sid
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: dict | None = None, id: int | None = None) -> int:
-        """A channel record, now; ``id`` as in ``register_schema``."""
-        cid = len(self._channels) + 1 if id is None else int(id)
+                         metadata: dict | None = None) -> int:
+        cid = len(self._channels) + 1
         channel = self._channels[cid] = Channel(id=cid, topic=topic, message_encoding=message_encoding,
                                                 schema_id=schema_id, metadata=dict(metadata or {}))
         channel.write(self._rb)
@@ -200,11 +198,6 @@ class ChunkedWriter:
             self._chunk_t1 = log_time
         if len(buf) > self._chunk_size:
             self._close_chunk()
-
-    @property
-    def chunk_count(self) -> int:
-        """Chunks written so far."""
-        return len(self._chunk_indexes)
 
     @property
     def pending(self) -> bool:

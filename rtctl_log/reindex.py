@@ -3,10 +3,12 @@
 Logs written before the recorder wrote message indexes have chunk indexes without them, which
 the indexed readers (``@mcap/core``'s ``McapIndexedReader``: Foxglove, Lichtblick) refuse; a log
 whose writer was killed has no summary at all. This rewrites the file with the same records,
-in the same order (schemas and channels with their ids, metadata, attachments, every message
-with its channel, sequence, log and publish time) through ``rtctl.mcapwriter.ChunkedWriter``:
-zstd chunks, each followed by its message indexes, and the summary (statistics, chunk,
-attachment and metadata indexes). A truncated file keeps what could be read of it.
+in the same order (schemas, channels, metadata, attachments, every message with its channel,
+sequence, log and publish time) through python-mcap's ``Writer`` with every index: zstd chunks,
+each followed by its message indexes, and the summary (statistics, chunk, attachment and
+metadata indexes). Schema and channel ids are given anew in order of appearance (the same ids in
+our logs, whose ids count from 1 in that order). A truncated file keeps what could be read of
+it. (python-mcap's writer, not rtctl's faster one: this package depends on mcap alone.)
 
 The new file is written beside OUT (or IN, without ``-o``) under a temporary name and moved
 over it only once complete: OUT is not touched if anything fails on the way.
@@ -34,14 +36,14 @@ def add_arguments(p) -> None:
 def run(args) -> int:
     r = reindex(args.file, args.output)
     note = " (truncated: what could be read of it)" if r["truncated"] else ""
-    print(f"{r['output']}\t{r['messages']} messages in {r['chunks']} chunks, {r['channels']} channels{note}")
+    print(f"{r['output']}\t{r['messages']} messages, {r['channels']} channels{note}")
     return 0
 
 
 def reindex(path: str, out: str | None = None) -> dict:
     """Rewrite ``path`` with every index to ``out`` (default: ``path`` itself); returns what
     was written."""
-    from rtctl.mcapwriter import ChunkedWriter
+    from mcap.writer import CompressionType, Writer
 
     out = out or path
     log = open_log(path)
@@ -49,17 +51,17 @@ def reindex(path: str, out: str | None = None) -> dict:
     ok = False
     n = 0
     try:
-        w = ChunkedWriter(fh, chunk_size=CHUNK_SIZE)
-        schemas: set[int] = set()
-        channels: set[int] = set()
+        w = Writer(fh, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        schemas: dict[int, int] = {0: 0}       # id in the file -> id in the new file (0: no schema)
+        channels: dict[int, int] = {}
         started = False
         for op, body in log.records():
             if op == OP_MESSAGE:
                 cid, seq, t_log, t_pub = _MSG(body, 0)
-                if cid not in channels:
-                    raise CommandError(f"{path}: a message of channel {cid} before its channel record; "
-                                       "not a file this tool can rewrite")
-                w.add_message(cid, t_log, bytes(body[22:]), t_pub, seq)
+                try:
+                    w.add_message(channels[cid], t_log, bytes(body[22:]), t_pub, seq)
+                except KeyError:
+                    raise LogError(f"{path}: a message of channel {cid} before that channel's record") from None
                 n += 1
             elif op == OP_HEADER and not started:
                 h = Header.read(_stream(body))
@@ -68,11 +70,15 @@ def reindex(path: str, out: str | None = None) -> dict:
             elif op == OP_SCHEMA:
                 s = Schema.read(_stream(body))
                 if s.id not in schemas:         # a schema may be repeated (in every chunk)
-                    schemas.add(w.register_schema(s.name, s.encoding, s.data, id=s.id))
+                    schemas[s.id] = w.register_schema(s.name, s.encoding, s.data)
             elif op == OP_CHANNEL:
                 c = Channel.read(_stream(body))
                 if c.id not in channels:
-                    channels.add(w.register_channel(c.topic, c.message_encoding, c.schema_id, c.metadata, id=c.id))
+                    try:
+                        sid = schemas[c.schema_id]
+                    except KeyError:
+                        raise LogError(f"{path}: channel {c.topic} before its schema's record") from None
+                    channels[c.id] = w.register_channel(c.topic, c.message_encoding, sid, dict(c.metadata))
             elif op == OP_METADATA:
                 m = Metadata.read(_stream(body))
                 w.add_metadata(m.name, dict(m.metadata))
@@ -91,5 +97,4 @@ def reindex(path: str, out: str | None = None) -> dict:
         raise CommandError(f"cannot write {out}: {e.strerror or e}") from None
     finally:
         finish_replacing(fh, tmp, out, ok)
-    return {"output": out, "messages": n, "chunks": w.chunk_count, "channels": len(channels),
-            "truncated": log.truncated}
+    return {"output": out, "messages": n, "channels": len(channels), "truncated": log.truncated}

@@ -93,9 +93,10 @@ def check_message_indexes(path) -> int:
         pos = 0
         while pos < len(raw):
             op, length = raw[pos], int.from_bytes(raw[pos + 1:pos + 9], "little")
-            assert op == 0x05, "only messages in our chunks"
-            cid = int.from_bytes(raw[pos + 9:pos + 11], "little")
-            expect.setdefault(cid, []).append((int.from_bytes(raw[pos + 15:pos + 23], "little"), pos))
+            assert op in (0x03, 0x04, 0x05), op    # schemas and channels may be repeated in chunks
+            if op == 0x05:
+                cid = int.from_bytes(raw[pos + 9:pos + 11], "little")
+                expect.setdefault(cid, []).append((int.from_bytes(raw[pos + 15:pos + 23], "little"), pos))
             pos += 9 + length
         assert min(t for v in expect.values() for t, _ in v) == ci.message_start_time
         assert max(t for v in expect.values() for t, _ in v) == ci.message_end_time
@@ -271,7 +272,7 @@ def test_reindex_rewrites_an_old_log_with_every_index(tmp_path, capsys):
     assert cli.main(["reindex", str(old), "-o", str(new)]) == 0
     assert "6000 messages" in capsys.readouterr().out
     assert old.read_bytes() == before
-    assert all_records(new) == all_records(old)      # every record kept: ids, sequences, both times, data
+    assert all_records(new) == all_records(old)      # every record kept: sequences, both times, data
     assert check_message_indexes(new) == 6000
     if not MISSING:
         js_old, js_new = node_read(old, new)
