@@ -2,6 +2,7 @@
 
 A clean file is read from its summary section (mcap.reader: fast, no decompression); a file
 without one (writer killed) is walked chunk by chunk and reported as truncated and recovered.
+A file without a summary or without message indexes (older logs) is pointed to ``reindex``.
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ def _from_summary(log: LogFile) -> bool:
     log.metadata, log.attachments = meta, atts
     log.start_ns, log.end_ns = (st.message_start_time, st.message_end_time) if st.message_count else (None, None)
     log.chunks, log.truncated, log.done = st.chunk_count, False, True
+    log.message_indexes = all(ci.message_index_length > 0 for ci in summ.chunk_indexes)
     return True
 
 
@@ -58,6 +60,7 @@ def info(path: str) -> dict:
         "file": str(path), "size_bytes": log.size, "profile": log.profile, "library": log.library,
         "truncated": log.truncated, "recovered": log.truncated, "damaged_tail": log.damaged,
         "start_ns": log.start_ns, "end_ns": log.end_ns, "duration_s": log.duration_s, "chunks": log.chunks,
+        "message_indexes": log.message_indexes,
         "messages": sum(c.count for c in log.channels.values()),
         "topics": [{"topic": c.topic, "schema": c.schema, "encoding": c.encoding, "count": c.count}
                    for c in sorted(log.channels.values(), key=lambda c: c.topic)],
@@ -73,6 +76,9 @@ def format_text(i: dict) -> str:
     L = [f"{i['file']}: {size}, profile {i['profile']!r}, {state}"
          + (", incomplete last record dropped" if i["damaged_tail"] else ""),
          f"  {i['messages']} messages in {i['chunks']} chunks over {i['duration_s']:.3f} s"]
+    if i["truncated"] or i["message_indexes"] is False:
+        L.append("  " + ("no summary" if i["truncated"] else "no message indexes (an older log)")
+                 + f": indexed readers (Foxglove, Lichtblick) refuse it; rtctl-log reindex {i['file']} rewrites it with them")
     w = max((len(t["topic"]) for t in i["topics"]), default=5)
     for t in i["topics"]:
         L.append(f"  {t['topic']:<{w}}  {t['schema']:<22} {t['count']:>10}")

@@ -124,6 +124,7 @@ class LogFile:
     start_ns: int | None = None
     end_ns: int | None = None
     chunks: int = 0
+    message_indexes: bool | None = None   # every chunk has them (known from a summary only)
     truncated: bool = True
     damaged: bool = False
     done: bool = False

@@ -269,11 +269,14 @@ def test_reindex_rewrites_an_old_log_with_every_index(tmp_path, capsys):
     with open(old, "rb") as f:
         assert all(ci.message_index_length == 0 for ci in make_reader(f).get_summary().chunk_indexes)
     before = old.read_bytes()
+    assert info(str(old))["message_indexes"] is False
+    assert cli.main(["info", str(old)]) == 0
+    assert f"rtctl-log reindex {old} rewrites it" in capsys.readouterr().out
     assert cli.main(["reindex", str(old), "-o", str(new)]) == 0
     assert "6000 messages" in capsys.readouterr().out
     assert old.read_bytes() == before
     assert all_records(new) == all_records(old)      # every record kept: sequences, both times, data
-    assert check_message_indexes(new) == 6000
+    assert check_message_indexes(new) == 6000 and info(str(new))["message_indexes"] is True
     if not MISSING:
         js_old, js_new = node_read(old, new)
         assert "without message indexes" in js_old["indexed"]["error"]   # what Foxglove said of old logs
