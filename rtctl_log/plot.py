@@ -12,6 +12,7 @@ tests can count axes; every PNG is FIGSIZE * DPI pixels.
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 from array import array
@@ -296,7 +297,7 @@ def plot(path: str, outdir: str, strobe: float | None = None, truth: str | None 
     if out.exists() and not out.is_dir():
         raise CommandError(f"-o {outdir}: exists and is not a directory (plot writes PNG files into a directory)")
     try:
-        import matplotlib  # noqa: F401
+        importlib.import_module("matplotlib")     # before any work: the one thing plot needs
     except ImportError:
         raise CommandError("plot needs matplotlib, which is not installed here: "
                            "pip install 'rtctl[plots]' (or pip install matplotlib)") from None
