@@ -21,8 +21,8 @@ Why it is built this way:
   and Foxglove's parser both accept. The encoder looks for ``null`` in its output (a C search)
   and only then encodes again without the absent values.
 * The writer shares the GIL with the tick: it works in batches of at most 64 records and
-  sleeps in between, and compresses with the GIL released; the message indexes cost two
-  ``array.append`` a message (``rtctl.mcapwriter``).
+  sleeps in between, and compresses with the GIL released; the message indexes cost a dict
+  look-up and two ``array.append`` a message (``rtctl.mcapwriter``).
 * Slack-time writing: a fixed-rate loop calls ``open_window(wake_ns)`` after each tick: the
   writer may work until ``guard_us`` before the loop's next wake-up. From the first call the
   writer works only inside such a window, hands the GIL on every few records
@@ -176,7 +176,7 @@ else:  # pragma: no cover
     _encode = _encode_stdlib
 
 
-def _with(encode: Callable[[Any], bytes]) -> Callable[[Any], bytes]:
+def _omitting_absent(encode: Callable[[Any], bytes]) -> Callable[[Any], bytes]:
     def dumps(obj: Any) -> bytes:
         """Compact JSON bytes, absent values (None, NaN, inf) left out (``_present``)."""
         data = encode(obj)
@@ -188,8 +188,8 @@ def _with(encode: Callable[[Any], bytes]) -> Callable[[Any], bytes]:
     return dumps
 
 
-dumps = _with(_encode)
-_dumps_stdlib = _with(_encode_stdlib)
+dumps = _omitting_absent(_encode)
+_dumps_stdlib = _omitting_absent(_encode_stdlib)
 
 
 # ----------------------------------------------------------------------------- the recorder
@@ -632,16 +632,14 @@ def encode_tick(s: tuple) -> dict:
         d["wake_lateness_s"] = s[3]
     if s[4] is not None:
         d["compute_s"] = s[4]
-    d.update({
-            "ref": {"x": s[5], "y": s[6], "vx": s[7], "vy": s[8], "ax": s[9], "ay": s[10], "jx": s[11], "jy": s[12]},
-            "estimate": {"X": s[13], "Y": s[14], "theta": s[15], "vx": s[16], "vy": s[17], "w": s[18], "age_s": s[19]},
-            "error": {"ex": ex, "ey": ey, "evx": s[22], "evy": s[23], "eax": s[24], "eay": s[25],
-                      "pos_norm": pos},
-            "ctrl": {"xi": s[26], "u1": s[27], "u2": s[28], "v1": s[29], "v2": s[30], "r1": s[31], "r2": s[32],
-                     "stabilizer": list(s[33] or ())},
-            "tau_left_raw": s[34], "tau_right_raw": s[35], "motor_torque": list(s[36] or (None,) * 4),
-            "saturated": bool(s[37]), "anti_windup": bool(s[38]), "singular": bool(s[39]),
-            **_observer(s[40] if len(s) > 40 else None)})
+    d["ref"] = {"x": s[5], "y": s[6], "vx": s[7], "vy": s[8], "ax": s[9], "ay": s[10], "jx": s[11], "jy": s[12]}
+    d["estimate"] = {"X": s[13], "Y": s[14], "theta": s[15], "vx": s[16], "vy": s[17], "w": s[18], "age_s": s[19]}
+    d["error"] = {"ex": ex, "ey": ey, "evx": s[22], "evy": s[23], "eax": s[24], "eay": s[25], "pos_norm": pos}
+    d["ctrl"] = {"xi": s[26], "u1": s[27], "u2": s[28], "v1": s[29], "v2": s[30], "r1": s[31], "r2": s[32],
+                 "stabilizer": list(s[33] or ())}
+    d["tau_left_raw"], d["tau_right_raw"], d["motor_torque"] = s[34], s[35], list(s[36] or (None,) * 4)
+    d["saturated"], d["anti_windup"], d["singular"] = bool(s[37]), bool(s[38]), bool(s[39])
+    d.update(_observer(s[40] if len(s) > 40 else None))
     return d
 
 
