@@ -2,12 +2,16 @@
 udp_multicast (interface-local ff11: group, hop_limit 0: nothing leaves the host)."""
 from __future__ import annotations
 
+import errno
+import os
+import socket
 import uuid
 
 import can
 import pytest
 
-from rtctl.can.bus import HOST_LOCAL_GROUP, BusConfig, BusConfigError, EchoFilter, make_bus
+from rtctl.can.bus import (HOST_LOCAL_GROUP, BusConfig, BusConfigError, BusOpenError, EchoFilter, drop_stray_datagrams,
+                           make_bus, scenario_bus_config, stray_datagrams)
 from rtctl.transport import Transport, open_transport
 from peers import recv_valid
 from rtctl.can.codec import Codec, ControllerState, Estimate, EstimateAssembler, TorqueAssembler
@@ -238,3 +242,86 @@ def test_cli_interface_switch_to_udp_multicast_takes_the_host_local_group():
     assert scenario_bus_config(robot, "udp_multicast", "ff11::1234").channel == "ff11::1234"
     with pytest.raises(ValueError, match="ff11"):
         scenario_bus_config(robot, "udp_multicast", "ff15::1")
+
+
+def send_stray(group: str, port: int, payload: bytes) -> None:
+    """A datagram that is no python-can frame, to the group and port (hop limit 0: stays here)."""
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as s:
+        s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, 0)
+        s.sendto(payload, (group, port))
+
+
+@pytest.mark.parametrize("payload", [b"hello, I am no CAN frame, just a datagram " * 2, b"\x00" * 40,
+                                     b"\x81\xa3foo\xda\x00\x28" + b"x" * 40,     # msgpack, not a Message's fields
+                                     b"\x8b\xa9timestamp\xcb" + b"\xc1" * 40])     # python-can's start, then junk
+def test_udp_multicast_stray_datagram_is_counted_and_dropped(codec, payload):
+    """Any UDP payload python-can cannot unpack, on the bus's group and port: the receive drops
+    and counts it (bus.stray_datagrams) and goes on to the next frame; nothing raises. (One
+    shorter than the kernel filter's mark offset, 28 bytes, is dropped by the kernel uncounted.)"""
+    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack")
+    group, port = unique_group(), free_udp_port()
+    cfg = BusConfig(interface="udp_multicast", channel=group, extra={"port": port})
+    try:
+        a, b = open_transport(cfg, codec), open_transport(cfg, codec)
+    except (can.CanInitializationError, OSError) as e:
+        pytest.skip(f"udp_multicast unavailable: {e}")
+    try:
+        send_stray(group, port, payload)
+        a.send_frames((a.tx.frame("DriveStatus", (0, 0, 0, 0, 2.0, 4.0, 0, 1, 0, 0, 7)),))
+        got = recv_valid(b, TIMEOUT)       # the stray came first: dropped inside this one recv
+        assert got is not None and got[0] == "DriveStatus"
+        assert stray_datagrams(b.bus) == 1
+        assert a.bus.recv(0.5) is None and stray_datagrams(a.bus) == 1   # every node: the same policy
+        send_stray(group, port, payload)
+        assert b.bus.recv(0.5) is None and stray_datagrams(b.bus) == 2   # alone: a timeout, not an error
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_stray_policy_is_only_for_unpack_failures():
+    """A CanOperationError from a failing socket (an OSError cause, or none) still raises."""
+    class FakeBus:
+        def __init__(self, exc):
+            self.exc = exc
+
+        def _recv_internal(self, timeout):
+            raise self.exc
+
+    def op_error(cause):
+        try:
+            try:
+                raise cause
+            except Exception as c:
+                raise can.CanOperationError("x") from c
+        except can.CanOperationError as e:
+            return e
+
+    bus = drop_stray_datagrams(FakeBus(op_error(ValueError("bad msgpack"))))
+    assert bus._recv_internal(0.0) == (None, False) and bus.stray_datagrams == 1
+    for exc in (op_error(OSError(100, "Network is down")), can.CanOperationError("no cause")):
+        bus = drop_stray_datagrams(FakeBus(exc))
+        with pytest.raises(can.CanOperationError):
+            bus._recv_internal(0.0)
+        assert bus.stray_datagrams == 0
+
+
+def test_unknown_interface_is_a_config_error_listing_the_known_ones():
+    with pytest.raises(BusConfigError, match="nosuchbus.*socketcan.*udp_multicast.*virtual"):
+        BusConfig(interface="nosuchbus")
+    with pytest.raises(BusConfigError, match=r"^--interface 'nosuchbus': no such python-can interface.*virtual"):
+        scenario_bus_config(BusConfig(), "nosuchbus")
+
+
+def test_socketcan_that_will_not_open_names_the_bus_and_what_instead(monkeypatch):
+    def refuse(**kw):
+        raise OSError(errno.EAFNOSUPPORT, os.strerror(errno.EAFNOSUPPORT))
+    monkeypatch.setattr(can, "Bus", refuse)
+    with pytest.raises(BusOpenError) as e:
+        make_bus(BusConfig())
+    msg = str(e.value)
+    assert msg.startswith("cannot open bus socketcan can0: this kernel has no SocketCAN") and "\n" not in msg
+    assert "udp_multicast" in msg and "ff11:" in msg and "tools/vcan_qemu.sh" in msg
+    monkeypatch.setattr(can, "Bus", lambda **kw: (_ for _ in ()).throw(OSError(errno.ENODEV, "No such device")))
+    with pytest.raises(BusOpenError, match="cannot open bus socketcan can0: no such network interface"):
+        make_bus(BusConfig())

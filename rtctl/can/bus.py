@@ -9,6 +9,14 @@ developer's ``~/.canrc`` or ``CAN_INTERFACE`` cannot redirect the robot or a tes
 * several processes on one host: ``udp_multicast`` on an interface-local ``ff11:`` IPv6 group
   with ``hop_limit=0``, so that no packet can leave the host. Anything else is refused.
 
+:func:`make_bus` is the one place a bus is opened, so the one receive policy every node (the
+controller, the simulator, ``rtctl live``, the peers) shares: on udp_multicast a datagram that
+python-can cannot unpack as a CAN frame (anything else sent to the group and port) is counted in
+the bus's ``stray_datagrams`` and dropped -- it is not a CAN frame, so neither a bus error nor a
+reason to crash; an interface python-can does not know, or a bus that cannot be opened (no
+SocketCAN in this kernel, no such link), is a :class:`BusOpenError` whose one line names the
+bus and says what to do.
+
 udp_multicast hands a node its own frames back. :class:`EchoFilter` (used by every node through
 :class:`rtctl.transport.Transport`) drops them by
 remembering the (id, data) of recently sent frames: since every frame carries an alive
@@ -27,6 +35,7 @@ the (id, data) filter above still drops the echoes.
 from __future__ import annotations
 
 import ctypes
+import errno
 import ipaddress
 import os
 import socket
@@ -49,6 +58,14 @@ _RESERVED_EXTRA = {"interface", "channel", "bitrate", "receive_own_messages", "h
 
 class BusConfigError(ValueError):
     """A bus configuration value is wrong; the message names key path, value and expectation."""
+
+
+class BusOpenError(BusConfigError):
+    """The bus could not be opened; the message (one line) names the bus and what to do."""
+
+
+def _known_interfaces() -> str:
+    return ", ".join(sorted(can.interfaces.VALID_INTERFACES))
 
 
 def _check_multicast_group(channel: str, where: str) -> None:
@@ -86,7 +103,8 @@ class BusConfig:
                 v = getattr(self, key)
                 raise BusConfigError(f"{path}.{key}: got {v!r} ({type(v).__name__}), expected {expected}")
 
-        need("interface", isinstance(self.interface, str) and self.interface != "", "a python-can interface name")
+        need("interface", isinstance(self.interface, str) and self.interface in can.interfaces.VALID_INTERFACES,
+             f"a python-can interface: one of {_known_interfaces()}")
         need("channel", isinstance(self.channel, str) and self.channel != "", "a channel name (str)")
         need("bitrate", type(self.bitrate) is int and self.bitrate > 0, "a positive int (bit/s)")
         need("receive_own_messages", isinstance(self.receive_own_messages, bool), "true or false")
@@ -107,13 +125,80 @@ class BusConfig:
 
 
 def make_bus(cfg: BusConfig) -> can.BusABC:
-    """Open the bus described by ``cfg`` (always via ``can.Bus`` with ``ignore_config=True``)."""
+    """Open the bus described by ``cfg`` (always via ``can.Bus`` with ``ignore_config=True``).
+    A bus that cannot be opened is a :class:`BusOpenError` (one line: the bus, why, what instead).
+    On udp_multicast the bus drops stray datagrams (:func:`drop_stray_datagrams`)."""
     kw: dict[str, Any] = dict(cfg.extra)
     if cfg.interface == UDP_MULTICAST:
         kw.update(hop_limit=cfg.hop_limit, fd=False)  # classic CAN only: FD frames are dropped
     else:
         kw.update(bitrate=cfg.bitrate, receive_own_messages=cfg.receive_own_messages)
-    return can.Bus(interface=cfg.interface, channel=cfg.channel, ignore_config=True, **kw)
+    try:
+        bus = can.Bus(interface=cfg.interface, channel=cfg.channel, ignore_config=True, **kw)
+    except Exception as exc:    # python-can raises several types (CanError, OSError, ValueError, ImportError, ...)
+        raise BusOpenError(open_error(cfg, exc)) from exc
+    if cfg.interface == UDP_MULTICAST:
+        drop_stray_datagrams(bus)
+    return bus
+
+
+def _errno(exc: BaseException) -> int | None:
+    """The errno of ``exc`` or of what caused it (python-can wraps OSErrors in CanErrors)."""
+    while exc is not None:
+        code = getattr(exc, "errno", None) or getattr(exc, "error_code", None)
+        if isinstance(code, int):
+            return code
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def open_error(cfg: BusConfig, exc: BaseException) -> str:
+    """One line for a bus that would not open: the bus, the cause, and what to use instead."""
+    where = f"cannot open bus {cfg.interface} {cfg.channel}"
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    code = _errno(exc)
+    if cfg.interface == "socketcan" and code == errno.EAFNOSUPPORT:
+        return (f"{where}: this kernel has no SocketCAN ({os.strerror(code)}); on a machine without CAN run HIL "
+                f"on --interface {UDP_MULTICAST} --channel {HOST_LOCAL_GROUP} (any ff11: group, "
+                f"hop_limit 0), or a vcan in a VM (tools/vcan_qemu.sh)")
+    if cfg.interface == "socketcan" and code == errno.ENODEV:
+        return (f"{where}: no such network interface ({os.strerror(code)}); `ip -details link show` lists the "
+                f"links; bring a CAN link up first (deploy/rtctl-can0.service: ip link set {cfg.channel} up type can "
+                f"bitrate {cfg.bitrate}), or use a vcan (tools/vcan_qemu.sh)")
+    return f"{where}: {type(exc).__name__}: {text}"
+
+
+def _unpack_failure(exc: can.CanOperationError) -> bool:
+    """python-can's udp_multicast raises CanOperationError for a datagram it cannot unpack
+    (``raise ... from`` the msgpack or Message error) and for a failing socket (from an OSError,
+    or with no cause): only the first is a stray datagram."""
+    cause = exc.__cause__
+    return cause is not None and not isinstance(cause, OSError)
+
+
+def drop_stray_datagrams(bus: can.BusABC) -> can.BusABC:
+    """Make ``bus.recv`` count (``bus.stray_datagrams``) and drop datagrams that are no CAN frame
+    (the receive then goes on for the rest of its timeout, as for a frame its filters drop); a
+    failing socket still raises. For a python-can udp_multicast bus (its ``_recv_internal``)."""
+    inner = bus._recv_internal
+    bus.stray_datagrams = 0
+
+    def _recv_internal(timeout):
+        try:
+            return inner(timeout)
+        except can.CanOperationError as exc:
+            if not _unpack_failure(exc):
+                raise
+            bus.stray_datagrams += 1
+            return None, False
+
+    bus._recv_internal = _recv_internal
+    return bus
+
+
+def stray_datagrams(bus) -> int:
+    """Datagrams ``bus`` dropped as no CAN frame (0 for a bus that has none: not udp_multicast)."""
+    return int(getattr(bus, "stray_datagrams", 0))
 
 
 class EchoFilter:
@@ -204,6 +289,9 @@ def scenario_bus_config(bus, interface: str | None = None, channel: str | None =
     Switching to udp_multicast on the command line without a channel takes the host-local
     group (the robot's ``can0`` is no multicast group). Used by `rtctl run` and `firmware-sim`.
     """
+    if interface and interface not in can.interfaces.VALID_INTERFACES:
+        raise BusConfigError(f"--interface {interface!r}: no such python-can interface; expected one of "
+                             f"{_known_interfaces()}")
     iface = interface or bus.interface
     chan = channel or (HOST_LOCAL_GROUP if iface == UDP_MULTICAST and iface != bus.interface else bus.channel)
     return BusConfig(interface=iface, channel=chan, bitrate=bus.bitrate, hop_limit=bus.hop_limit,
