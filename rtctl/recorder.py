@@ -237,6 +237,9 @@ class Recorder:
         self._drops = itertools.count()     # next() on it is atomic: safe with many producers
         self._ndropped = 0
         self.write_errors = 0
+        # called with the error text each time a chunk could not be written (disk full), by the
+        # writer (its thread, or write_for: never in a tick), so that a caller can say so at once
+        self.on_chunk_failed: Callable[[str], None] | None = None
         self.last_error: str | None = None
         self.queue_peak = 0
         self._extra_stats: dict = {}
@@ -342,6 +345,11 @@ class Recorder:
         self.write_errors += 1
         self.last_error = f"{type(e).__name__}: {e}"
         self._next_flush = self._clock.now_ns() + self._flush_every
+        if self.on_chunk_failed is not None:
+            try:
+                self.on_chunk_failed(self.last_error)
+            except Exception:       # noqa: BLE001 -- a failing callback must not stop the writer
+                pass
 
     def put_group(self, log_time_ns: int, group: tuple) -> bool:
         """Queue a tick's records of several channels with one timestamp in one O(1) step:
@@ -513,9 +521,11 @@ class Recorder:
         with self._lock:
             while self._q:  # anything put while the thread was stopping
                 self._write(*self._q.popleft())
-            self._write_stats()
-            self._w.finish()
-        self._file.close()
+            try:
+                self._write_stats()
+                self._w.finish()
+            finally:                    # a failed finish (disk full) raises, but closes the file
+                self._file.close()
 
     def __enter__(self) -> "Recorder":
         return self
