@@ -24,6 +24,7 @@ import can
 import pytest
 
 from conftest import ROOT, SCENARIOS, free_udp_port, unique_group
+from hil import TRANSPORTS
 
 pytest.importorskip("foxglove", reason="rtctl live needs foxglove-sdk (pip install 'rtctl[live]')")
 ws_client = pytest.importorskip("websockets.sync.client", reason="the test's client needs websockets")
@@ -388,9 +389,19 @@ def _wait_line(proc, timeout=WAIT * 3) -> str:
 
 
 @pytest.mark.process
-def test_rtctl_live_across_processes_on_udp_multicast(codec):
-    group, port = unique_group(), free_udp_port()
-    bus_args = ["--interface", "udp_multicast", "--channel", group, "--set", f"bus.extra.port={port}"]
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_rtctl_live_across_processes(codec, transport):
+    """`rtctl live` as its own process: on udp_multicast (a group and port of its own), and on a
+    real SocketCAN vcan0 where there is one."""
+    from rtctl.can.bus import BusConfig, make_bus
+    if transport == "udp_multicast":
+        group, port = unique_group(), free_udp_port()
+        bus_args = ["--interface", "udp_multicast", "--channel", group, "--set", f"bus.extra.port={port}"]
+        where, bus_cfg = f"udp_multicast {group} port {port}", BusConfig(interface="udp_multicast", channel=group,
+                                                                         extra={"port": port})
+    else:
+        bus_args = ["--interface", "socketcan", "--channel", "vcan0"]
+        where, bus_cfg = "socketcan vcan0", BusConfig(interface="socketcan", channel="vcan0")
     cpus = sorted(os.sched_getaffinity(0))
     # the controller pinned to a CPU (runtime.cpu, as the robot's scenario does): the view keeps off it
     pin = ["--set", f"runtime.cpu={cpus[0]}"] if len(cpus) > 1 else []
@@ -398,7 +409,7 @@ def test_rtctl_live_across_processes_on_udp_multicast(codec):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
         line = _wait_line(proc)
-        assert f"udp_multicast {group} port {port}" in line
+        assert where in line
         # niced (--nice 10 by default) and, with another CPU, off the controller's, all its threads
         for task in Path(f"/proc/{proc.pid}/task").iterdir():
             stat = (task / "stat").read_text().rsplit(")", 1)[1].split()
@@ -410,8 +421,7 @@ def test_rtctl_live_across_processes_on_udp_multicast(codec):
         assert url.startswith("ws://127.0.0.1:")
         c = FoxgloveClient(url)
         c.subscribe("/rtctl/status", "/robot/pose")
-        from rtctl.can.bus import BusConfig, make_bus
-        sender = make_bus(BusConfig(interface="udp_multicast", channel=group, extra={"port": port}))
+        sender = make_bus(bus_cfg)
         tx = Transmitter(codec)
         try:
             # the subscription takes effect in the server's own time: send until a frame comes through
