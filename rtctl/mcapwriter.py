@@ -26,7 +26,7 @@ dataclass per entry as in python-mcap's writer).
 what the indexes cost and for tests of ``rtctl-log reindex``.
 
 ``sliced=True``: a closed chunk is not compressed at once but in pieces of ``COMPRESS_PIECE``
-bytes, each a zstd block of one frame, by :meth:`work`, which the owner calls with a deadline
+bytes, each a zstd block of one frame, by :meth:`work` (its message index first, as one step), which the owner calls with a deadline
 in its idle time (a lock-step loop, while it waits for the other side: no thread). A worker
 thread would wake on the core the other process is running on and take it from it for as long
 as a whole chunk takes to compress: a stall of the other side. Chunks are written in order;
@@ -65,13 +65,14 @@ COMPRESS_PIECE = 8 << 10
 
 
 class _Compressing:
-    """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it."""
+    """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it;
+    ``entries``: its message index entries, until work() has built the index (its first step)."""
 
-    __slots__ = ("data", "t0", "t1", "index", "flush", "pos", "comp", "parts", "crc")
+    __slots__ = ("data", "t0", "t1", "entries", "index", "flush", "pos", "comp", "parts", "crc")
 
-    def __init__(self, data: bytearray, t0: int, t1: int, index, flush: bool):
-        self.data, self.t0, self.t1, self.index, self.flush = data, t0, t1, index, flush   # flush: the stream, once written
-        self.pos, self.comp, self.parts, self.crc = 0, None, [], 0
+    def __init__(self, data: bytearray, t0, t1, entries, flush: bool):
+        self.data, self.t0, self.t1, self.entries, self.flush = data, t0, t1, entries, flush   # flush: the stream, once written
+        self.index, self.pos, self.comp, self.parts, self.crc = None, 0, None, [], 0
 
 
 def message_index(entries: dict) -> tuple[int, int, list[tuple[int, int, bytes]]]:
@@ -208,17 +209,11 @@ class ChunkedWriter:
         """Hand the open chunk over (to :meth:`work`, or write it now); ``flush``: then flush
         the stream."""
         if self._buf:
-            data, index = self._buf, None
-            if self._ix is None:
-                t0, t1 = self._chunk_t0, self._chunk_t1
-            else:
-                t0, t1, index = message_index(self._ix)
-                counts = self._counts
-                for cid, n, _ in index:
-                    counts[cid] += n
+            data, entries, t0, t1 = self._buf, self._ix, self._chunk_t0, self._chunk_t1
+            if entries is not None:
                 self._ix = defaultdict(_entries)
-            self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-            self._t_last = max(self._t_last, t1)
+            else:                       # message_indexes=False: the time range kept per message
+                self._span(t0, t1)
             self._buf, self._chunk_t0, self._chunk_t1 = bytearray(), None, 0
         elif not flush:
             return
@@ -226,26 +221,47 @@ class ChunkedWriter:
             data = None
         if self._pending is None:
             if data is not None:
+                index = None
+                if entries is not None:
+                    t0, t1, index = self._index(entries)
                 self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1, index)
             if flush:
                 self._out.flush()
-        elif data is not None:
-            self._pending.append(_Compressing(data, t0, t1, index, flush))
+        elif data is not None:          # the index too is built by work(), in the owner's idle time
+            self._pending.append(_Compressing(data, t0, t1, entries, flush))
         elif self._pending:
             self._pending[-1].flush = True  # flush once the last pending chunk is written
         else:
             self._out.flush()
 
+    def _span(self, t0: int, t1: int) -> None:
+        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+        self._t_last = max(self._t_last, t1)
+
+    def _index(self, entries: dict):
+        """``message_index`` of a closed chunk, counted into the file's statistics."""
+        t0, t1, index = message_index(entries)
+        counts = self._counts
+        for cid, n, _ in index:
+            counts[cid] += n
+        self._span(t0, t1)
+        return t0, t1, index
+
     def work(self, deadline_ns: int, clock=time.perf_counter_ns) -> bool:
-        """``sliced``: compress pending chunks, one ``COMPRESS_PIECE`` at a time, until
-        ``deadline_ns`` (of ``clock``; at least one piece), and write each one finished, in
-        order. Returns True if work remains."""
+        """``sliced``: build each pending chunk's message index (a step of its own) and compress
+        it one ``COMPRESS_PIECE`` at a time, until ``deadline_ns`` (of ``clock``; at least one
+        step), and write each one finished, in order. Returns True if work remains."""
         pending = self._pending
         flush_block = zstandard.COMPRESSOBJ_FLUSH_BLOCK
         while pending:
             job = pending[0]
             data, pos = job.data, job.pos
             try:
+                if job.entries is not None:     # first step: the message index
+                    job.t0, job.t1, job.index = self._index(job.entries)
+                    job.entries = None
+                    if clock() >= deadline_ns:
+                        break
                 if job.comp is None:        # one stream at a time: compressobjs share the context
                     job.comp = self._zstd.compressobj(size=len(data))
                 if pos < len(data):
