@@ -101,9 +101,9 @@ def _serve(scenario, args, stop) -> int:
         try:
             where = f"{bus_cfg.interface} {bus_cfg.channel}" + (f" port {bus_cfg.extra['port']}"
                                                                 if "port" in bus_cfg.extra else "")
-            if others:
-                where += f"; off the controller's CPU {ctl_cpu}"
-            print(f"rtctl live: listening on {where} (never sending); Foxglove WebSocket at {live.url}", flush=True)
+            off = f", off the controller's CPU {ctl_cpu}" if others else ""
+            print(f"rtctl live: listening on {where} (never sending){off}; Foxglove WebSocket at {live.url}",
+                  flush=True)
             if args.host not in ("127.0.0.1", "::1", "localhost"):
                 print(f"warning: --host {args.host}: the view is open to the network, without authentication",
                       file=sys.stderr)
