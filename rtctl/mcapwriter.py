@@ -19,9 +19,11 @@ Message indexes: the indexed readers (``@mcap/core``'s ``McapIndexedReader``, wh
 Lichtblick use) refuse a chunk index without them. Per message the writer appends the log time
 and the record's offset in the chunk to its channel's ``array('Q')``, whose bytes are already the
 MessageIndex record's entries (little-endian u64 pairs): when the chunk is closed, each channel's
-record is a header and one ``tobytes``, written right after the chunk, and the chunk's time range
-and the per-channel counts come from the same arrays (no per-message Python work at close, no
-dataclass per entry as in python-mcap's writer).
+record is a header and one ``tobytes``, written right after the chunk, and the per-channel counts
+are the arrays' lengths. No per-message work at close (no dataclass per entry as in python-mcap's
+writer), so the GIL is held for microseconds there; the chunk's time range is kept per message,
+as before (a pass over the entries at close held it ~50-150 us a 128 kB chunk on a loaded 2-core
+machine).
 ``message_indexes=False`` writes the layout from before (chunk indexes only), for measuring
 what the indexes cost and for tests of ``rtctl-log reindex``.
 
@@ -43,7 +45,6 @@ import zlib
 from array import array
 from collections import defaultdict
 
-import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -75,28 +76,19 @@ class _Compressing:
         self.index, self.pos, self.comp, self.parts, self.crc = None, 0, None, [], 0
 
 
-def message_index(entries: dict) -> tuple[int, int, list[tuple[int, int, bytes]]]:
-    """A chunk's ``{channel id: array('Q') of (log time, offset in the chunk) pairs}``: its
-    first and last log time and, per channel in order of id, ``(channel id, count,
-    MessageIndex record)``; the entries in the order the messages were added (readers sort them)."""
-    t0, t1, out = None, 0, []
+def message_index(entries: dict) -> list[tuple[int, int, bytes]]:
+    """A chunk's ``{channel id: array('Q') of (log time, offset in the chunk) pairs}``: per
+    channel in order of id, ``(channel id, count, MessageIndex record)``, the entries in the
+    order the messages were added (readers sort them). A header and one copy per channel."""
+    out = []
     for cid in sorted(entries):
         a = entries[cid]
-        count = len(a) // 2
-        if count > 32:      # numpy's min and max: a few us, Python's: ~60 ns an entry
-            times = np.frombuffer(a, dtype=np.uint64)[0::2]
-            lo, hi = int(times.min()), int(times.max())
-        else:
-            times = a[0::2]
-            lo, hi = min(times), max(times)
-        t0 = lo if t0 is None or lo < t0 else t0
-        t1 = hi if hi > t1 else t1
         if _SWAP:
             a = array("Q", a)
             a.byteswap()
         n = 8 * len(a)
-        out.append((cid, count, _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + n, cid, n) + a.tobytes()))
-    return t0, t1, out
+        out.append((cid, len(a) // 2, _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + n, cid, n) + a.tobytes()))
+    return out
 
 
 class ChunkedWriter:
@@ -182,12 +174,17 @@ class ChunkedWriter:
         ix.append(len(buf))
         buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
+        t0 = self._chunk_t0
+        if t0 is None or log_time < t0:
+            self._chunk_t0 = log_time
+        if log_time > self._chunk_t1:
+            self._chunk_t1 = log_time
         if len(buf) > self._chunk_size:
             self._close_chunk()
 
     def _add_message_unindexed(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                                sequence: int = 0) -> None:
-        """``add_message`` of ``message_indexes=False``: counts and the time range kept per message."""
+        """``add_message`` of ``message_indexes=False``: counted per message."""
         buf = self._buf
         buf += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, publish_time)
         buf += data
@@ -212,8 +209,8 @@ class ChunkedWriter:
             data, entries, t0, t1 = self._buf, self._ix, self._chunk_t0, self._chunk_t1
             if entries is not None:
                 self._ix = defaultdict(_entries)
-            else:                       # message_indexes=False: the time range kept per message
-                self._span(t0, t1)
+            self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+            self._t_last = max(self._t_last, t1)
             self._buf, self._chunk_t0, self._chunk_t1 = bytearray(), None, 0
         elif not flush:
             return
@@ -221,9 +218,7 @@ class ChunkedWriter:
             data = None
         if self._pending is None:
             if data is not None:
-                index = None
-                if entries is not None:
-                    t0, t1, index = self._index(entries)
+                index = None if entries is None else self._index(entries)
                 self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1, index)
             if flush:
                 self._out.flush()
@@ -234,18 +229,13 @@ class ChunkedWriter:
         else:
             self._out.flush()
 
-    def _span(self, t0: int, t1: int) -> None:
-        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-        self._t_last = max(self._t_last, t1)
-
-    def _index(self, entries: dict):
+    def _index(self, entries: dict) -> list:
         """``message_index`` of a closed chunk, counted into the file's statistics."""
-        t0, t1, index = message_index(entries)
+        index = message_index(entries)
         counts = self._counts
         for cid, n, _ in index:
             counts[cid] += n
-        self._span(t0, t1)
-        return t0, t1, index
+        return index
 
     def work(self, deadline_ns: int, clock=time.perf_counter_ns) -> bool:
         """``sliced``: build each pending chunk's message index (a step of its own) and compress
@@ -258,7 +248,7 @@ class ChunkedWriter:
             data, pos = job.data, job.pos
             try:
                 if job.entries is not None:     # first step: the message index
-                    job.t0, job.t1, job.index = self._index(job.entries)
+                    job.index = self._index(job.entries)
                     job.entries = None
                     if clock() >= deadline_ns:
                         break
