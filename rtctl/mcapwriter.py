@@ -28,7 +28,7 @@ machine).
 what the indexes cost and for tests of ``rtctl-log reindex``.
 
 ``sliced=True``: a closed chunk is not compressed at once but in pieces of ``COMPRESS_PIECE``
-bytes, each a zstd block of one frame, by :meth:`work` (its message index first, as one step), which the owner calls with a deadline
+bytes, each a zstd block of one frame, by :meth:`work`, which the owner calls with a deadline
 in its idle time (a lock-step loop, while it waits for the other side: no thread). A worker
 thread would wake on the core the other process is running on and take it from it for as long
 as a whole chunk takes to compress: a stall of the other side. Chunks are written in order;
@@ -66,14 +66,13 @@ COMPRESS_PIECE = 8 << 10
 
 
 class _Compressing:
-    """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it;
-    ``entries``: its message index entries, until work() has built the index (its first step)."""
+    """``sliced``: a closed chunk and how far :meth:`ChunkedWriter.work` has compressed it."""
 
-    __slots__ = ("data", "t0", "t1", "entries", "index", "flush", "pos", "comp", "parts", "crc")
+    __slots__ = ("data", "t0", "t1", "index", "flush", "pos", "comp", "parts", "crc")
 
-    def __init__(self, data: bytearray, t0, t1, entries, flush: bool):
-        self.data, self.t0, self.t1, self.entries, self.flush = data, t0, t1, entries, flush   # flush: the stream, once written
-        self.index, self.pos, self.comp, self.parts, self.crc = None, 0, None, [], 0
+    def __init__(self, data: bytearray, t0: int, t1: int, index, flush: bool):
+        self.data, self.t0, self.t1, self.index, self.flush = data, t0, t1, index, flush   # flush: the stream, once written
+        self.pos, self.comp, self.parts, self.crc = 0, None, [], 0
 
 
 def message_index(entries: dict) -> list[tuple[int, int, bytes]]:
@@ -206,8 +205,9 @@ class ChunkedWriter:
         """Hand the open chunk over (to :meth:`work`, or write it now); ``flush``: then flush
         the stream."""
         if self._buf:
-            data, entries, t0, t1 = self._buf, self._ix, self._chunk_t0, self._chunk_t1
-            if entries is not None:
+            data, t0, t1, index = self._buf, self._chunk_t0, self._chunk_t1, None
+            if self._ix is not None:
+                index = self._index(self._ix)
                 self._ix = defaultdict(_entries)
             self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
             self._t_last = max(self._t_last, t1)
@@ -218,12 +218,11 @@ class ChunkedWriter:
             data = None
         if self._pending is None:
             if data is not None:
-                index = None if entries is None else self._index(entries)
                 self._write_chunk(self._zstd.compress(data), zlib.crc32(data), len(data), t0, t1, index)
             if flush:
                 self._out.flush()
-        elif data is not None:          # the index too is built by work(), in the owner's idle time
-            self._pending.append(_Compressing(data, t0, t1, entries, flush))
+        elif data is not None:
+            self._pending.append(_Compressing(data, t0, t1, index, flush))
         elif self._pending:
             self._pending[-1].flush = True  # flush once the last pending chunk is written
         else:
@@ -238,20 +237,15 @@ class ChunkedWriter:
         return index
 
     def work(self, deadline_ns: int, clock=time.perf_counter_ns) -> bool:
-        """``sliced``: build each pending chunk's message index (a step of its own) and compress
-        it one ``COMPRESS_PIECE`` at a time, until ``deadline_ns`` (of ``clock``; at least one
-        step), and write each one finished, in order. Returns True if work remains."""
+        """``sliced``: compress pending chunks, one ``COMPRESS_PIECE`` at a time, until
+        ``deadline_ns`` (of ``clock``; at least one piece), and write each one finished, in
+        order. Returns True if work remains."""
         pending = self._pending
         flush_block = zstandard.COMPRESSOBJ_FLUSH_BLOCK
         while pending:
             job = pending[0]
             data, pos = job.data, job.pos
             try:
-                if job.entries is not None:     # first step: the message index
-                    job.index = self._index(job.entries)
-                    job.entries = None
-                    if clock() >= deadline_ns:
-                        break
                 if job.comp is None:        # one stream at a time: compressobjs share the context
                     job.comp = self._zstd.compressobj(size=len(data))
                 if pos < len(data):

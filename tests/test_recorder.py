@@ -431,9 +431,8 @@ def test_inline_recorder_writes_only_when_the_loop_lets_it(tmp_path):
 
 
 def test_sliced_writer_compresses_a_closed_chunk_in_pieces_and_writes_it_whole(tmp_path):
-    """Lock-step's writer indexes and compresses in the loop's waits: the message index, then
-    one piece per work() step past its deadline, the chunk written (and the file flushed, if
-    asked) once the last piece is done."""
+    """Lock-step's writer compresses in the loop's waits: one piece per work() step past its
+    deadline, the chunk written (and the file flushed, if asked) once the last piece is done."""
     from rtctl.mcapwriter import COMPRESS_PIECE, ChunkedWriter
     p = tmp_path / "sliced.mcap"
     with open(p, "wb") as f:
@@ -452,7 +451,7 @@ def test_sliced_writer_compresses_a_closed_chunk_in_pieces_and_writes_it_whole(t
         while w.work(0):                              # deadline already passed: one piece a step
             steps += 1
             assert os.path.getsize(p) == on_disk     # no part of the chunk on disk before it is done
-        assert steps == 1 + -(-size // COMPRESS_PIECE)   # the index, every piece its own step, then the write
+        assert steps == -(-size // COMPRESS_PIECE)   # every piece its own step, then the write
         assert os.path.getsize(p) > on_disk          # written and flushed without finish()
         assert not w.pending
         w.finish()
