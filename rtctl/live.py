@@ -101,7 +101,7 @@ SCHEMAS = {
     "rtctl.live.Status": _obj("rtctl.live.Status", "The live view's own state: the bus heard or silent, counts", {
         "timestamp": _TIME, "bus": _STR, "silent_for_s": _NUM, "frames": _INT, "accepted": _INT, "ignored": _INT,
         "rejected": {"type": "object", "additionalProperties": _INT},
-        "published": {"type": "object", "additionalProperties": _INT}, "behind_max_s": _NUM, "lost": _INT, "mode": _STR,
+        "published": {"type": "object", "additionalProperties": _INT}, "behind_max_s": _NUM, "dropped_behind": _INT, "lost": _INT, "mode": _STR,
         "tracking_error": _STR}),
 }
 
@@ -147,7 +147,8 @@ class LiveView:
 
     def __init__(self, scenario, codec, publish: Callable[[str, int, bytes], None],
                  wants: Callable[[str], bool] = lambda topic: True, *, clock=MONOTONIC,
-                 silence_s: float = 1.0, status_every_s: float = 1.0, pose_hz: float = 50.0, on_silence=None):
+                 silence_s: float = 1.0, status_every_s: float = 1.0, pose_hz: float = 50.0,
+                 max_behind_s: float = 0.5, wall_ns: Callable[[], int] = time.time_ns, on_silence=None):
         from .flightlog import reference_points
         from .recorder import path_scene_update
         from .trajectory import make_trajectory
@@ -176,6 +177,12 @@ class LiveView:
                             ids("Sync"): self._sync, ids("EStop"): self._estop})
         self.frames = 0             # every frame taken off the bus
         self.behind_ns = 0          # the most a frame waited for the view, since the last status
+        # a view further behind the bus than this drops the backlog and goes on from now: live
+        # rather than complete (and losing frames anyway once its socket overflows); 0: never
+        self.max_behind_ns = int(max_behind_s * NS)
+        self.wall_ns = wall_ns      # the clock of the frames' receive times (the kernel's: wall time)
+        self.catch_up = False       # set by handle(): the backlog is to be dropped (drain)
+        self.dropped_behind = 0
         self.ignored = 0            # valid frames the view has no use for (raw sensors)
         self.published: Counter = Counter()
         self.est = None
@@ -224,12 +231,48 @@ class LiveView:
         ts = msg.timestamp
         if ts > 0:
             t_ns = int(ts * NS)     # the receive time: the frame's (the kernel's stamp), not ours
-            behind = time.time_ns() - t_ns
+            behind = self.wall_ns() - t_ns
             if behind > self.behind_ns:
                 self.behind_ns = behind
+            if self.max_behind_ns and behind > self.max_behind_ns:
+                self.catch_up, self._behind_at = True, behind
+                return
         else:
-            t_ns = time.time_ns()
+            t_ns = self.wall_ns()
         f(r[0], r[1], t_ns, now)
+
+    def drain(self, bus) -> int:
+        """After a frame too far behind: drop every frame queued on ``bus``'s socket (one plain
+        read each, not python-can's whole receive), forget the counters and partial sets, and say
+        so on /events; the number dropped (the late frame included)."""
+        import os
+        import socket
+        n = 0
+        try:
+            fd = bus.fileno()
+        except (NotImplementedError, AttributeError, OSError):
+            fd = -1
+        if isinstance(fd, int) and fd >= 0:
+            with socket.socket(fileno=os.dup(fd)) as sock:     # the same socket
+                while True:
+                    try:
+                        sock.recv(65536, socket.MSG_DONTWAIT)  # per call: the socket stays blocking
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    n += 1
+        else:                       # a bus without a socket (virtual): through python-can
+            while bus.recv(0.0) is not None:
+                n += 1
+        self.frames += n
+        n += 1
+        self.dropped_behind += n
+        self.catch_up = False
+        self.validator.reset()      # the counters jumped: no reject for that
+        self.estimates.reset()
+        self.torques.reset()
+        self.event(self.wall_ns(), 3, f"the view was {self._behind_at / NS:.2f} s behind the bus: dropped {n} "
+                                      "frames to catch up")
+        return n
 
     def _estimate(self, name, values, t_ns, now) -> None:
         e = self.estimates.feed(name, values)
@@ -363,6 +406,7 @@ class LiveView:
                 "silent_for_s": (now - since) / NS, "frames": self.frames, "accepted": v.accepted, "ignored": self.ignored,
                 "rejected": {k: n for k, n in v.rejects.items() if n}, "lost": v.lost,
                 "published": dict(self.published), "behind_max_s": self.behind_ns / NS,
+                "dropped_behind": self.dropped_behind,
                 "mode": "lockstep" if self.lockstep(now) else "fixed-rate" if self.state is not None else "unknown",
                 "tracking_error": err}
 
@@ -410,7 +454,7 @@ class LiveServer:
 
     def __init__(self, scenario, codec, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, clock=MONOTONIC,
                  silence_s: float = 1.0, status_every_s: float = 1.0, pose_hz: float = 50.0,
-                 name: str = "rtctl live"):
+                 max_behind_s: float = 0.5, wall_ns: Callable[[], int] = time.time_ns, name: str = "rtctl live"):
         fg = require_sdk()
         from foxglove import Channel, Context
         self._ctx = Context()       # its own: several views in one process do not mix
@@ -435,7 +479,8 @@ class LiveServer:
         chans = self.channels
         self.view = LiveView(scenario, codec, lambda topic, t_ns, data: chans[topic].log(data, log_time=t_ns),
                              wants=lambda topic: chans[topic].has_sinks(), clock=clock, silence_s=silence_s,
-                             status_every_s=status_every_s, pose_hz=pose_hz, on_silence=self._on_silence)
+                             status_every_s=status_every_s, pose_hz=pose_hz, max_behind_s=max_behind_s,
+                             wall_ns=wall_ns, on_silence=self._on_silence)
         import os
         # one worker thread for the server's runtime (read when the SDK builds it, at the first
         # start): a view serves a client or two, and each extra worker only adds wake-ups
@@ -474,11 +519,14 @@ class LiveServer:
 
     def serve(self, bus, should_stop: Callable[[], bool] = lambda: False, poll_s: float = 0.1) -> None:
         """Take frames off ``bus`` until ``should_stop()``; the bus is only ever read from."""
-        recv, handle, poll = bus.recv, self.view.handle, self.poll
+        view = self.view
+        recv, handle, poll = bus.recv, view.handle, self.poll
         while not should_stop():
             msg = recv(poll_s)
             while msg is not None:   # a burst: every waiting frame, then the clock's checks once
                 handle(msg)
+                if view.catch_up:
+                    view.drain(bus)
                 msg = recv(0.0)
             poll()
 

@@ -518,3 +518,41 @@ def test_pose_at_most_pose_hz_the_tick_topics_every_frame(scenario, codec):
     assert [json.loads(p)["tick"] for topic, _, p in out if topic == "/rtctl/status"] == list(range(6))
     assert len([1 for topic, _, _ in out if topic == "/rtctl/torque_cmd"]) == 6
 
+
+
+def test_a_view_too_far_behind_drops_the_backlog_and_goes_on_from_now(scenario, codec):
+    """Frames whose receive time is more than max_behind_s old when the view takes them (it got
+    too little CPU): the queued ones are dropped at once, counted, said on /events; the view then
+    takes the next frames as new (no counter reject for the gap)."""
+    chan = f"live-{uuid.uuid4().hex}"
+    offset = [10 * NS]      # the view's wall clock: 10 s ahead of the frames' stamps, then 0
+    live = LiveServer(scenario, codec, port=0, clock=ManualClock(NS), max_behind_s=0.5,
+                      wall_ns=lambda: time.time_ns() + offset[0])
+    listen = can.Bus(interface="virtual", channel=chan, ignore_config=True)
+    sender = can.Bus(interface="virtual", channel=chan, ignore_config=True)
+    tx = Transmitter(codec)
+    try:
+        events = []
+        live.view.event = lambda t_ns, level, text: events.append((level, text))
+        for k in range(4):
+            for fid, data in tx.tick_frames(k, (0.0,) * 4, int(ControllerState.RUNNING)):
+                sender.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        rounds = iter([False, True])
+        live.serve(listen, should_stop=lambda: next(rounds), poll_s=WAIT)   # one burst
+        v = live.view
+        assert v.dropped_behind == 20 and v.frames == 20 and v.last_tick is None     # none of them used
+        accepted = v.validator.accepted
+        assert events == [(3, "the view was 10.00 s behind the bus: dropped 20 frames to catch up")]
+        offset[0] = 0
+        for k in range(4, 6):       # counters continue from where the sender is: a gap of 4 ticks
+            for fid, data in tx.tick_frames(k, (0.0,) * 4, int(ControllerState.RUNNING)):
+                sender.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        rounds = iter([False, True])
+        live.serve(listen, should_stop=lambda: next(rounds), poll_s=WAIT)
+        assert v.last_tick == 5 and v.validator.accepted - accepted == 10 and not any(v.validator.rejects.values())
+        st = v.status(v.clock.now_ns())
+        assert st["dropped_behind"] == 20 and st["behind_max_s"] >= 10.0
+    finally:
+        live.stop()
+        listen.shutdown()
+        sender.shutdown()

@@ -36,6 +36,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--pose-hz", type=float, default=50.0,
                         help="publish /robot/pose, /tf and /rtctl/estimate at most this often (default 50; 0: every "
                              "estimate); the tick topics always at the bus's rate")
+    parser.add_argument("--max-behind-s", type=float, default=0.5,
+                        help="a view further behind the bus than this (it got too little CPU) drops the frames "
+                             "queued and goes on from now, saying so on /events (default 0.5 s; 0: never)")
     parser.add_argument("--nice", type=int, default=10,
                         help="lower this process's priority by this much (default 10), so that on a shared "
                              "CPU the controller and the drives come first")
@@ -60,6 +63,10 @@ def run(args) -> int:
         return 2
     if not 0 <= args.port <= 65535:
         print(f"error: --port {args.port}: expected 0..65535", file=sys.stderr)
+        return 2
+    if not args.max_behind_s >= 0:
+        print(f"error: --max-behind-s {args.max_behind_s}: expected 0 (never) or a positive number of seconds",
+              file=sys.stderr)
         return 2
     if not args.silence_s > 0:
         print(f"error: --silence-s {args.silence_s}: expected a positive number of seconds", file=sys.stderr)
@@ -97,7 +104,8 @@ def _serve(scenario, args, stop) -> int:
         raise OSError(f"bus {bus_cfg.interface} {bus_cfg.channel}: cannot open it: {_why(exc, bus_cfg)}") from None
     enlarge_receive_buffer(bus)
     try:
-        live = LiveServer(scenario, codec, host=args.host, port=args.port, silence_s=args.silence_s)
+        live = LiveServer(scenario, codec, host=args.host, port=args.port, silence_s=args.silence_s,
+                          pose_hz=args.pose_hz, max_behind_s=args.max_behind_s)
         try:
             where = f"{bus_cfg.interface} {bus_cfg.channel}" + (f" port {bus_cfg.extra['port']}"
                                                                 if "port" in bus_cfg.extra else "")
