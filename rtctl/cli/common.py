@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -41,6 +42,37 @@ def sweep_path(name: str) -> Path:
     if name in sweep_names():
         return shipped("sweeps", f"{name}.yaml")
     raise ConfigError(f"{name}: no such file and no shipped sweep of that name (shipped: {', '.join(sweep_names())})")
+
+
+def output_file_error(path, option: str = "--log") -> str | None:
+    """Why a command could not write the output file ``path`` (checked before the work that
+    writes it begins, touching nothing), or None: the folder must exist and be writable, and
+    ``path`` must not be a folder. The message is the one line to print after ``error: ``."""
+    p = Path(path)
+    folder = p.parent
+    if p.is_dir():
+        return f"{option} {path}: is a directory (expected a file path)"
+    if not folder.is_dir():
+        return f"{option} {path}: no such directory {folder}/ (create it first)"
+    if not os.access(p if p.exists() else folder, os.W_OK):
+        return f"{option} {path}: permission denied" + ("" if p.exists() else f" (cannot create files in {folder}/)")
+    return None
+
+
+def output_dir_error(path, option: str = "--out") -> str | None:
+    """:func:`output_file_error` for an output folder that the command creates if need be: ``path``
+    must be a folder or not exist, and its nearest existing ancestor a folder one can write in."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            return f"{option} {path}: exists and is not a directory"
+        return None if os.access(p, os.W_OK) else f"{option} {path}: permission denied"
+    q = p.absolute().parent
+    while not q.exists():
+        q = q.parent
+    if not q.is_dir():
+        return f"{option} {path}: {q} is not a directory"
+    return None if os.access(q, os.W_OK) else f"{option} {path}: permission denied (cannot create {p} in {q}/)"
 
 
 def add_dbc_argument(parser) -> None:

@@ -14,6 +14,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # subcommand -> module under rtctl.cli; each module has add_arguments(parser) and run(args) -> int
 SUBCOMMANDS = {
     "run": "Run the controller as a CAN node (the robot, or HIL against firmware-sim).",
+    "op": "Send an operator command (arm, start, hold, resume, abort, reset) or read the controller's status.",
     "scenarios": "List the shipped scenarios (and the section files a scenario can include by name).",
 }
 # Packages installed alongside add subcommands as entry points of this group: a module with
@@ -47,7 +48,10 @@ def build_parser(wanted: str | None = None) -> argparse.ArgumentParser:
     (``rtctl run`` on the robot loads none of the simulator's)."""
     parser = argparse.ArgumentParser(prog="rtctl", description="Skid-steer trajectory-tracking controller",
                                      epilog="Exit codes: 0 success, 1 the run ended badly (a fault, a diverged "
-                                            "simulation), 2 bad configuration or usage.")
+                                            "simulation, a failed sweep point), 2 bad configuration or usage, "
+                                            "3 an internal error, 4 (rtctl run) ran but its flight record is "
+                                            "incomplete or absent, 130 interrupted (Ctrl-C), 141 stdout closed "
+                                            "(a pipe's reader went away); each command's --help has its own.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     commands = subcommands()
@@ -62,10 +66,42 @@ def build_parser(wanted: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+#: Ctrl-C (SIGINT) in a command that does not handle it itself (rtctl run and rtctl live make it a
+#: clean stop): no traceback, the shell's code for a SIGINT death
+EXIT_INTERRUPTED = 130
+#: stdout's reader went away (``rtctl sim paper | head -1``): no traceback, the shell's code for
+#: a SIGPIPE death (what a C program would report)
+EXIT_BROKEN_PIPE = 141
+
+
+def quiet_exits(run):
+    """``run()``'s exit code, with Ctrl-C (KeyboardInterrupt) and a closed stdout
+    (BrokenPipeError) ending quietly: no traceback, exit 130 or 141. A closed pipe is handled the
+    way the Python docs' signal page advises: devnull over stdout, so that the interpreter's last
+    flush at exit does not raise again. Used by rtctl and firmware-sim."""
+    try:
+        code = run()
+        sys.stdout.flush()          # inside the try: the last buffered output may meet the closed pipe
+        return code
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):
+            pass
+        return EXIT_BROKEN_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(next((a for a in argv if not a.startswith("-")), None)).parse_args(argv)
-    return int(args._module.run(args) or 0)
+
+    def run() -> int:
+        args = build_parser(next((a for a in argv if not a.startswith("-")), None)).parse_args(argv)
+        return int(args._module.run(args) or 0)
+    return quiet_exits(run)
 
 
 if __name__ == "__main__":
