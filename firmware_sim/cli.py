@@ -4,10 +4,9 @@
         --channel ff11:7079:7468:6f6e:6465:6d6f:6d63:6173 --set bus.extra.port=43113 --json
 
 The bus is the scenario's ``bus`` section; ``--interface``/``--channel`` override it
-(udp_multicast without a channel uses the host-local group). Exit codes: 0 the run ended
-(complete, signal, or the controller stopped and went quiet), 1 no controller / lock-step
-answers missing, 2 a configuration or bus set-up error. The summary goes to stdout (one JSON
-object with ``--json``), diagnostics to stderr.
+(udp_multicast without a channel uses the host-local group). A datagram on the udp_multicast
+port that is no CAN frame is counted (``stray_datagrams``) and dropped (rtctl.can.bus.make_bus).
+The summary goes to stdout (one JSON object with ``--json``), diagnostics to stderr.
 """
 from __future__ import annotations
 
@@ -19,13 +18,20 @@ import time
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # before numpy loads; see rtctl/cli/main.py
 
-from rtctl.cli.common import add_dbc_argument, add_scenario_arguments, dbc_overrides, print_summary, scenario_path  # noqa: E402
+from rtctl.cli.common import (add_dbc_argument, add_scenario_arguments, dbc_overrides, output_file_error,  # noqa: E402
+                              print_summary, scenario_path)
+from rtctl.cli.main import quiet_exits  # noqa: E402
 
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
+EXIT_CODES = ("Exit codes: 0 the run ended (complete, SIGINT/SIGTERM, or the controller stopped and went quiet); "
+              "1 no controller answered, or its lock-step answers stopped; 2 bad configuration or usage (a scenario, "
+              "bus or DBC error, a bus that will not open, a --log that cannot be written: nothing ran); 141 stdout "
+              "closed before the summary was written (a pipe's reader went away).")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="firmware-sim", description="Simulated ATRV-2 drives and estimator on CAN")
+    p = argparse.ArgumentParser(prog="firmware-sim", description="Simulated ATRV-2 drives and estimator on CAN",
+                                epilog=EXIT_CODES)
     add_scenario_arguments(p)
     p.add_argument("--interface", help="python-can interface (overrides bus.interface)")
     p.add_argument("--channel", help="bus channel (overrides bus.channel)")
@@ -40,8 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return quiet_exits(lambda: _main(argv))
+
+
+def _main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from rtctl.can.bus import BusConfigError, scenario_bus_config
+    from rtctl.can.bus import BusConfigError, BusOpenError, scenario_bus_config, stray_datagrams
     from rtctl.can.codec import DEFAULT_DBC, Codec
     from rtctl.configio import ConfigError
     from rtctl.loop import poll_budget_s
@@ -59,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     except (ConfigError, BusConfigError) as exc:
         return fail(str(exc))
+    if args.log and output_file_error(args.log):
+        return fail(output_file_error(args.log))
     for w in scenario.warnings:
         print(f"firmware-sim: warning: {w}", file=sys.stderr)
     try:
@@ -67,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"bus.dbc: {scenario.bus.dbc or DEFAULT_DBC}: {exc}")
     try:
         can_node = open_transport(cfg, codec)
-    except Exception as exc:  # python-can raises several types (CanError, OSError, ValueError, ImportError)
-        return fail(f"cannot open bus {cfg.interface} {cfg.channel}: {exc}")
+    except BusOpenError as exc:  # one line: the bus, why, what instead
+        return fail(str(exc))
     stopping = []
     handler = lambda signum, frame: stopping.append(signum)  # noqa: E731
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -102,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         can_node.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
+    summary.update(stray_datagrams=stray_datagrams(can_node.bus))
     if rec is not None:
         summary.update(log_dropped=rec.dropped, log_queue_peak=rec.queue_peak)
     if ended in ("lockstep_timeout", "start_timeout"):
