@@ -429,6 +429,35 @@ def preflight(sweep: Sweep) -> tuple[str, ...]:
     return tuple(warnings)
 
 
+def check_points(sweep: Sweep, pts: list[Point]) -> None:
+    """Load every point's scenario with its overrides, as its run would (``--dry-run``: a point
+    the run would refuse is a spec error naming it, not a listing that looks fine). A
+    ConfigError names the first point refused."""
+    from .config import load_scenario
+    for p in pts:
+        try:
+            load_scenario(p.scenario, p.overrides)
+        except ConfigError as exc:
+            values = ", ".join(f"{k}={v!r}" for k, v in p.values)
+            raise ConfigError(f"{sweep.path}: point {p.index} ({values}) is refused: {exc}") from None
+
+
+def _ignore_sigint() -> None:
+    """A local worker's initializer: Ctrl-C (sent to the whole process group) is the parent's to
+    handle (it terminates the workers), so no worker prints a KeyboardInterrupt of its own."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _terminate(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop a local pool's workers now (an interrupted sweep: the points running are abandoned)."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            proc.terminate()
+        except (OSError, ValueError):     # already gone
+            pass
+
+
 def run_point(job: tuple[int, str, tuple[str, ...]]) -> dict:
     """One point, in a worker process: load_scenario + simulate. Errors are returned, not raised,
     so that one bad point does not lose the sweep (and Dask need not pickle the exception)."""
@@ -459,8 +488,14 @@ def execute(sweep: Sweep, pts: list[Point], workers: int | None = None, schedule
             results.append(run_point(job))
             progress(len(results))
     else:
-        with cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count()) as pool:
+        pool = cf.ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_sigint)
+        try:
             results = _collect(pool, jobs, progress)
+        except BaseException:       # Ctrl-C: cancel what is queued and stop what runs
+            _terminate(pool)
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
     by_index = {r["index"]: r for r in results}
     # an axis named like a summary field (rate_hz, duration_s, scenario) keeps the value as written in the spec
     return [{"index": p.index, **({"draw": p.draw} if p.draw is not None else {}), **dict(p.values), **dict(p.derived),

@@ -1,12 +1,18 @@
 """`rtctl sim SCENARIO`: controller and plant in one process on a simulated clock."""
 from __future__ import annotations
 
-from rtctl.cli.common import add_scenario_arguments, load, print_summary
+import sys
+
+from rtctl.cli.common import add_scenario_arguments, load, output_file_error, print_summary
 
 HELP = "Run a scenario in-process (controller and plant on a simulated clock)."
+EXIT_CODES = ("Exit codes: 0 the run completed, 1 it diverged, 2 bad configuration or usage (nothing ran: the "
+              "scenario, an override, a --log that cannot be written), 130 interrupted (Ctrl-C: the --log so far "
+              "is closed, complete as far as it goes), 141 stdout closed before the summary was written.")
 
 
 def add_arguments(parser) -> None:
+    parser.epilog = EXIT_CODES
     add_scenario_arguments(parser)
     parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP flight record")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -30,6 +36,9 @@ def run(args) -> int:
     from ..config import SimScenario
     scenario = load(args, SimScenario)
     if scenario is None:
+        return 2
+    if args.log and output_file_error(args.log):     # before the run: nothing written, nothing lost
+        print(f"error: {output_file_error(args.log)}", file=sys.stderr)
         return 2
     result = run_sim(scenario, args.log, args.wire)
     print_summary({**result.summary(), **scenario.models()}, args.json, scenario.warnings)

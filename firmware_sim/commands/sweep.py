@@ -1,7 +1,8 @@
 """`rtctl sweep SPEC.yaml`: run a scenario over a grid (or random sample) of overrides in parallel.
 
 Writes results.csv, results.json, table.md and heatmaps into --out and prints the markdown table.
-Exit 0 when every point ran (diverged runs are results), 1 when some point failed, 2 on a spec error.
+Nothing is written before every point has run (a bad spec or --out creates nothing). Ctrl-C
+cancels the points queued and terminates the workers.
 """
 from __future__ import annotations
 
@@ -11,10 +12,15 @@ import sys
 import time
 from pathlib import Path
 
-from rtctl.cli.common import add_scenario_arguments, json_ready, sweep_path
+from rtctl.cli.common import add_scenario_arguments, json_ready, output_dir_error, sweep_path
 from rtctl.configio import ConfigError
 
 HELP = "Run a scenario over a grid or random sample of overrides in parallel (local pool or Dask)."
+EXIT_CODES = ("Exit codes: 0 every point ran (diverged runs are results; --dry-run: every point's scenario "
+              "loads), 1 some point failed or the scheduler is unreachable, 2 a spec error or bad usage (nothing "
+              "ran, nothing written: the spec, an override, a point's scenario refused, an --out that cannot be "
+              "written), 130 interrupted (Ctrl-C: workers stopped, nothing written), 141 stdout closed before "
+              "the table or JSON was written.")
 
 
 class Progress:
@@ -39,13 +45,16 @@ class Progress:
 
 
 def add_arguments(parser) -> None:
+    parser.epilog = EXIT_CODES
     parser.add_argument("spec", help="sweep spec YAML (e.g. config/sweeps/paper-robustness.yaml) or a shipped sweep's name")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-<name>/)")
     parser.add_argument("--workers", type=int, default=None, help=f"local worker processes (default: {os.cpu_count()})")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="run on a Dask cluster, e.g. tcp://10.0.0.5:8786")
     parser.add_argument("--progress", action="store_true", help="progress bar on stderr even if it is not a terminal")
     parser.add_argument("--no-plots", action="store_true", help="no heatmap PNGs")
-    parser.add_argument("--dry-run", action="store_true", help="list the points' overrides and exit")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="check the spec and every point's scenario as the run would, list the points' overrides, "
+                             "and exit")
     parser.add_argument("--json", action="store_true", help="print a JSON summary instead of the table")
     add_scenario_arguments(parser, positional=False)
 
@@ -55,16 +64,23 @@ def run(args) -> int:
     try:
         spec = sw.load_sweep(sweep_path(args.spec), args.overrides)
         pts = sw.points(spec)
+        warnings = sw.preflight(spec)
         if args.dry_run:
+            sw.check_points(spec, pts)      # what each point's run would load
+            for w in warnings:
+                print(f"warning: {w}", file=sys.stderr)
             for p in pts:
                 print(p.index, *([p.scenario] if spec.scenario_files else []), " ".join(f"--set {o}" for o in p.overrides))
             return 0
-        warnings = sw.preflight(spec)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.workers is not None and args.workers < 1:
         print(f"error: --workers {args.workers}: expected at least 1", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"sweep-{spec.name}")
+    if output_dir_error(out):       # before the points run, not after
+        print(f"error: {output_dir_error(out)}", file=sys.stderr)
         return 2
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -78,7 +94,6 @@ def run(args) -> int:
     except OSError as exc:   # scheduler unreachable (distributed raises OSError / TimeoutError)
         print(f"error: --scheduler {args.scheduler}: {exc}", file=sys.stderr)
         return 1
-    out = Path(args.out or f"sweep-{spec.name}")
     summary = sw.write_outputs(spec, rows, out, time.perf_counter() - t0, plots=not args.no_plots)
     for w in summary["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
