@@ -28,7 +28,10 @@ as the controller computes it; at a fixed rate (Tick - Tick at RUNNING + deadlin
 so a view that joins a run already RUNNING at a fixed rate publishes no error (it cannot know
 when the trajectory began; /live/status says so).
 
-Nothing here touches the controller: the view is only one more receiver on the bus.
+Nothing here touches the controller: the view is one more receiver on the bus, niced, off the
+controller's CPU where it can be, and it drops its backlog rather than fall behind
+(``max_behind_s``). On one host the kernel still hands it every frame, partly in the sender's
+send call (docs/performance/2026-12-16-live.md).
 This module imports without foxglove-sdk (the robot's install stays lean); :func:`require_sdk`
 says what to install.
 """

@@ -289,7 +289,8 @@ def report(kind: str, runs: list[tuple[bool, dict]], rate_hz: float) -> None:
           f"{med(cpu):.0f} us (runs {min(cpu):.0f}-{max(cpu):.0f}); the most a frame waited for the view (its "
           f"receive time to the view taking it): {[round(r['live']['behind_max_s'] * 1000) for r in on]} ms")
     views = [r["live"]["view"] for r in on]
-    print(f"   the view's own counts: frames {[v['frames'] for v in views]}, lost (alive counter gaps) "
+    print(f"   the view's own counts: frames {[v['frames'] for v in views]}, dropped to catch up (--max-behind-s) "
+          f"{[v.get('dropped_behind') for v in views]}, lost (alive counter gaps) "
           f"{[v['lost'] for v in views]}, rejected {[v['rejected'] for v in views]}; distinct CtrlStatus ticks "
           f"received {[r['live']['distinct_status_ticks'] for r in on]} of {[r['ticks'] for r in on]}")
 
