@@ -216,6 +216,9 @@ class Trajectory:
     phase: float = 0.0
     size: tuple[float, float] = (0.0, 0.0)
     period: float = 0.0
+    # world: the trajectory as written; start_pose: moved and turned so that it begins at point
+    # D of the pose where the operator's START was given, heading along the robot
+    anchor: Literal["world", "start_pose"] = "world"
 
     def check(self) -> None:
         if self.kind == "polynomial":
@@ -287,9 +290,15 @@ class Runtime:
     spin_us: int = 0                 # sleep to this many us before the deadline, then spin
     rx_in_slack: bool = True         # a thread receives and validates frames between ticks
     lockstep_spin_us: int = 300      # --sync: poll this long for the next frame before sleeping in recv
+    # auto: the run starts at the first fresh estimate (simulation, HIL); operator: DISARMED
+    # until the operator's ARM and START (the robot's way; also after a restart)
+    start: Literal["auto", "operator"] = "auto"
+    hold_accel: float = 0.5          # m/s^2, the reference's speed change at START, HOLD, RESUME, the end
+    hold_min_s: float = 0.5          # s, the shortest such ramp
 
     def check(self) -> None:
-        positive(self, "stale_periods", "max_age_s", "invalid_limit", "max_tracking_error_m", "ramp_s", "singular_s")
+        positive(self, "stale_periods", "max_age_s", "invalid_limit", "max_tracking_error_m", "ramp_s", "singular_s",
+                 "hold_accel", "hold_min_s")
         for name in ("spin_us", "lockstep_spin_us"):
             if getattr(self, name) < 0:
                 raise FieldError(name, getattr(self, name), "a time in microseconds >= 0 (0: off)")
@@ -314,6 +323,8 @@ class Scenario:
     robot: Robot = field(default_factory=Robot)
     controller: Controller = field(default_factory=Controller)
     trajectory: Trajectory = field(default_factory=Trajectory)
+    # more trajectories the operator can choose at START (OperatorCmd.Trajectory k: the k-th)
+    trajectories: tuple[Trajectory, ...] = ()
     initial: Initial = field(default_factory=Initial)
     bus: Bus = field(default_factory=Bus)
     runtime: Runtime = field(default_factory=Runtime)

@@ -216,6 +216,13 @@ class EnhancedController:
         if self.adapt is not None:
             self.adapt.reset()
 
+    def restart(self, xi0: float) -> None:
+        """A new run of the law (START, RESUME): its states reset and the observer's disturbance
+        forgotten (at a stand-still it explains the soil's sticking, not a disturbance of the
+        motion); the predicted state and what the adaptation has learnt are kept."""
+        self.law.reset(xi0)
+        self.pred.eps = [0.0, 0.0]
+
     def observe(self, t_m: float, values) -> None:
         self.t_meas = t_m
         self.pred.measure(t_m, values)
@@ -253,13 +260,25 @@ class EnhancedController:
             ad.commanded(now, out.tau_left, out.tau_right)
         u1, u2 = out.u1 - p.eps[0], out.u2 - p.eps[1]   # what (12) was asked to realize
         if out.saturated:   # what the saturated torques realize on the model
-            X, Y, th, vx, vy, w = x
-            eta1, eta2 = vx, -self.d0 * w
-            m, I, d0, r = law.m, law.I, self.d0, self.r
-            R_x, F_y, M_r = resistive_forces(law.k, vx, vy, w, law.mu_hat, law.fr_hat, law.eps)
-            A = (out.tau_left + out.tau_right) / r
-            B = (out.tau_left - out.tau_right) * self.tw / (r * d0)
-            u1 = (A - (m / d0) * eta2 * eta2 - R_x) / m
-            u2 = (B + (m / d0) * eta1 * eta2 - F_y + M_r / d0) / (m + I / (d0 * d0))
+            u1, u2 = self._realized(out.tau_left, out.tau_right)
         p.propagate(now + law.T, u1, u2)
         return out
+
+    def _realized(self, tau_left: float, tau_right: float) -> tuple[float, float]:
+        """The flat-output accelerations (u1, u2) that side torques realize on the model."""
+        law = self.law
+        X, Y, th, vx, vy, w = self.pred.x
+        eta1, eta2 = vx, -self.d0 * w
+        m, I, d0, r = law.m, law.I, self.d0, self.r
+        R_x, F_y, M_r = resistive_forces(law.k, vx, vy, w, law.mu_hat, law.fr_hat, law.eps)
+        A = (tau_left + tau_right) / r
+        B = (tau_left - tau_right) * self.tw / (r * d0)
+        return (A - (m / d0) * eta2 * eta2 - R_x) / m, (B + (m / d0) * eta1 * eta2 - F_y + M_r / d0) / (m + I / (d0 * d0))
+
+    def coast(self, now: float, motor_torque) -> None:
+        """A tick whose torques came from elsewhere (the stand-still law of a hold): the model
+        and the adaptation advance on what was applied, not on the law."""
+        tl, tr = motor_torque[0] + motor_torque[3], motor_torque[1] + motor_torque[2]
+        if self.adapt is not None:
+            self.adapt.commanded(now, tl, tr)
+        self.pred.propagate(now + self.law.T, *self._realized(tl, tr))

@@ -379,8 +379,10 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
                 next_deadline += missed * period
             elif next_deadline - done > period // 2:
                 gc.collect(0)           # slack time: collect the young generation only
+            if node.finished and not node.sup.operator:
+                break                   # held at the last point: the run is over
             if node.stopped:
-                if stop_seen or exit_on_stop:
+                if stop_seen or exit_on_stop or node.sup.ended:
                     break
                 if should_rearm():      # before the receiver's window opens: the node is ours
                     node.rearm(now)
@@ -394,6 +396,7 @@ def run_fixed_rate(node, bus, period_s: float, duration_s: float | None, spin_us
         collector.stop()
         if rx is not None:
             rx.close()
+        end_of_run(node, write, now_ns() / NS)
     stats = {"overruns": overruns, "lateness_max_s": lateness_max / NS}
     if rx is not None:
         stats["rx_frames_in_slack"] = rx.frames
@@ -442,12 +445,21 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
     # write only until the simulator's next burst begins (recv_writing): the Sync ends a burst,
     # so a valid frame after the tick is the next one's
     writing, answer_from = writer, validator.accepted
+    said = False
     while True:
-        msg = recv_writing(recv, wait, poll_s, writing)
+        # before the first Sync, wait in slices: say within 2 s that no simulator is there, and
+        # see a stop request
+        msg = recv_writing(recv, min(wait, 0.5) if ticks == 0 else wait, poll_s, writing)
         t_rx = now_ns()
-        if msg is None or t_rx - last_sync > wait * NS:
-            break
+        if ticks == 0 and not said and t_rx - last_sync > 2 * NS:
+            warn(f"no Sync frame after 2 s: is a simulator (firmware-sim --mode lockstep) on this bus? "
+                 f"waiting up to {start_timeout_s:g} s")
+            said = True
         if should_stop() and ticks == 0:
+            break
+        if msg is None and ticks == 0 and t_rx - last_sync <= wait * NS:
+            continue
+        if msg is None or t_rx - last_sync > wait * NS:
             break
         now_guess = (node.last_sync_tick or 0) * period_s
         est = node.est
@@ -484,12 +496,21 @@ def _lockstep(node, recv, period_s, timeout_s, should_stop, exit_on_stop, start_
         t_est = None
         ticks += 1
         writing, answer_from = writer, validator.accepted
-        if node.stopped and (stop_seen or exit_on_stop):
+        if node.stopped and (stop_seen or exit_on_stop or node.sup.ended) or node.finished and not node.sup.operator:
             break
     return {"overruns": 0, "sync_ticks": ticks, "sync_repeats": sync_repeats, "poll_us": poll_s * 1e6,
             "round_trip_us": dict(percentiles(round_trip[:n_rt]), ticks=n_rt),
             "sync_to_send_us": percentiles(sync_to_send[:ticks]),
             "arrival_to_send_us": percentiles([x for x in from_arrival[:n_rt] if x == x])}   # no NaN: no timestamp
+
+
+def end_of_run(node, write, now: float) -> None:
+    """The loop is over: one last set of zero torque with Enable=0, so that nothing the law
+    commanded stays applied until the drives' watchdog trips."""
+    try:
+        write(node.closing_frames(now))
+    except Exception:   # the bus may be what ended the run
+        pass
 
 
 def percentiles(xs) -> dict:

@@ -19,11 +19,15 @@ import math
 import can
 
 from .can.codec import (ESTIMATE_MESSAGES, RAW_SENSOR_MESSAGES, DriveStatus, EstimateAssembler, FaultCode,
-                        wrapped_age)
+                        OperatorCommand, wrapped_age)
 from .flightlog import NS, encode_tick_parts
 from .model import wheel_odometry
 from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
-from .supervisor import FAULT, INIT, RUNNING, STATE_NAMES, STOPPED, WAIT_ESTIMATE, ZERO4, Supervisor  # noqa: F401
+from .controller import ControlOutput
+from .operation import HOLD_BLEND_S, HOLD_SPEED, OperatedTrajectory, hold_torques, ramp_time
+from .supervisor import (FAULT, HOLDING, INIT, MOVING, RUNNING, STATE_NAMES, STOPPED, WAIT_ESTIMATE, ZERO4,  # noqa: F401
+                         Supervisor)
+from .trajectory import make_trajectory
 from .transport import Transport
 from .variants import make_controller
 
@@ -64,26 +68,47 @@ class RawSensorJoiner:
 
 class ControllerNode:
     def __init__(self, scenario, codec, bus: can.BusABC, *, echo_filter=None, recorder=None, sync: bool = False,
-                 send_timeout_s: float = 0.0005):
+                 send_timeout_s: float = 0.0005, tick_base: int = 0, duration_s: float | None = None):
         self.rt = scenario.runtime
         self.T = scenario.controller.period
         init = scenario.initial
+        # the trajectories the operator can START (0: the scenario's), each run through the
+        # timeline and anchor of rtctl.operation
+        self.trajectories = [make_trajectory(t) for t in (scenario.trajectory, *scenario.trajectories)]
+        self.traj = OperatedTrajectory(self.trajectories[0])
+        self.anchor = scenario.trajectory.anchor
+        self.d0 = scenario.controller.d0
+        self.robot = scenario.robot
         # from raw sensors the fusion starts from the known initial pose (GPS has no heading at rest)
-        self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w))
+        self.ctrl = make_controller(scenario, (init.X, init.Y, init.theta, init.vx, init.vy, init.w), self.traj)
+        # Ticks continue from ``tick_base`` (rtctl run: from the wall clock), so that the drives
+        # take a restarted controller's sets as newer than its predecessor's
+        self.tick_base = tick_base
+        # where the run ends under control (a hold at the last point): the trajectory's end, or
+        # ``duration_s``; without either it runs until stopped
+        self.duration_s = duration_s
+        self.finished = False
+        self._hold_from = None      # (run time, torque) where the stand-still law took over
         self.io = Transport(bus, codec, echo_filter=echo_filter, assembler=EstimateAssembler(codec),
                             send_timeout=send_timeout_s)
         self.validator = self.io.validator      # the loops read its counts
-        self.sup = Supervisor(scenario.runtime, scenario.controller.eta1_min)
+        # estimates ending after the scenario's duration (less the start's lag) end the run
+        self.sup = Supervisor(scenario.runtime, scenario.controller.eta1_min, scenario.duration_s - 0.5)
         self.sync = sync
         self.est_ids = frozenset(codec.frame_id(n) for n in ESTIMATE_MESSAGES)
         self.estop_id = codec.frame_id("EStop")
         self.sync_id = codec.frame_id("Sync")
+        self.op_id = codec.frame_id("OperatorCmd")
         self.drive_id = codec.frame_id("DriveStatus")
         # controller.input: raw -- the controller fuses GPS, gyro and wheel speeds itself
         self.raw = scenario.controller.input == "raw"
         self.raw_ids = frozenset(codec.frame_id(n) for n in RAW_SENSOR_MESSAGES)
         self.joiner = RawSensorJoiner()
         self.wheel_r, self.track_t = scenario.robot.r, scenario.robot.t
+        self._tick_modulo = codec.limits.tick_modulo
+        # the end of the trajectory held under control: under an operator, or when the run has
+        # a duration of its own (rtctl run --duration); a scenario run otherwise runs as written
+        self.operated = self.rt.start == "operator" or duration_s is not None
         wrap = codec.limits.time_wrap      # the Time signals' wrap: an age across it
         self._since = lambda now, then: wrapped_age(now, then, wrap)
         self.tick_count = 0
@@ -147,13 +172,90 @@ class ControllerNode:
         self.sup.request_stop()
 
     def rearm(self, now: float) -> None:
-        """Operator re-arm after STOPPED: back to WAIT_ESTIMATE, the law reset."""
+        """Operator re-arm after STOPPED: back to WAIT_ESTIMATE (DISARMED under an operator),
+        the law reset."""
         if self.sup.rearm(now):
-            self.ctrl.reset()
-            self.est = None
-            self.io.assembler.reset()
+            self._rearmed()
         self._flush_events()
 
+    def _rearmed(self) -> None:
+        self.ctrl.reset()
+        self.est = None
+        self.io.assembler.reset()
+        self.finished = False
+
+    def _fresh(self, now: float) -> tuple[bool, float]:
+        """(a newer estimate within stale_periods, its age in s)."""
+        stale_periods = self.rt.stale_periods
+        if self.raw:   # freshness of the gyro/wheel samples; the fusion holds the state
+            fresh = self.raw_time is not None and self.tick_count - self.est_new_tick <= stale_periods
+            return fresh, now - self.raw_time if self.raw_time is not None else math.nan
+        est = self.est
+        fresh = est is not None and self.tick_count - self.est_new_tick <= stale_periods
+        return fresh, self._since(now, est.time) if est is not None else math.nan
+
+    def operator_command(self, now: float, cmd: int, trajectory: int = 0) -> None:
+        """An OperatorCmd: the state machine decides; a START anchors and restarts the chosen
+        trajectory from rest, HOLD and RESUME ramp its time (rtctl.operation)."""
+        sup = self.sup
+        fresh, age = self._fresh(now)
+        if cmd == OperatorCommand.START and not 0 <= trajectory < len(self.trajectories):
+            sup.events.append((now, "WARNING", f"START refused: no trajectory {trajectory} "
+                                               f"(0..{len(self.trajectories) - 1} configured)"))
+            self._flush_events()
+            return
+        what = sup.on_command(now, cmd, fresh, age)
+        rt, traj = self.rt, self.traj
+        if what == "start":
+            traj.restart(self.trajectories[trajectory], 0.0)
+            state = self.ctrl.state()
+            if self.anchor == "start_pose" and state is not None:
+                traj.anchor(state[0], state[1], state[2], self.d0)
+            base_speed = math.hypot(*traj.base.sample(0.0)[2:4])
+            traj.ramp(0.0, 1.0, ramp_time(base_speed, rt.hold_accel, rt.hold_min_s))
+            self.ctrl.restart(state[3] if state is not None else 0.0)
+            self.finished = False
+            sup.events.append((now, "INFO", f"trajectory {trajectory} from "
+                               + (f"the start pose X = {state[0]:.2f}, Y = {state[1]:.2f}" if self.anchor == "start_pose"
+                                  and state is not None else "its world coordinates")))
+        elif what == "hold":
+            self._ramp(now, 0.0)
+        elif what == "resume":
+            # from rest where the hold left it: the law anew, the rest of the path from point D
+            state = self.ctrl.state()
+            if state is not None:
+                t = now - sup.t_run0
+                self.traj.shift_to(t, state[0] + self.d0 * math.cos(state[2]), state[1] + self.d0 * math.sin(state[2]))
+                self.ctrl.restart(state[3])
+            self._ramp(now, 1.0)
+        elif what == "rearm":
+            self._rearmed()
+        self._flush_events()
+
+    def _ramp(self, now: float, rate: float) -> None:
+        """The trajectory's time to ``rate`` (0: a stop on the path) within the hold's limits."""
+        t = now - self.sup.t_run0
+        base_speed = math.hypot(*self.traj.base.sample(self.traj.tau(t))[2:4])
+        self.traj.ramp(t, rate, ramp_time(base_speed, self.rt.hold_accel, self.rt.hold_min_s))
+
+    def _end_check(self, now: float) -> None:
+        """Near the trajectory's end (or the run's duration): ramp to a hold that ends exactly at
+        the last point; once held, the run is finished."""
+        sup, traj = self.sup, self.traj
+        t = now - sup.t_run0
+        if sup.state == RUNNING and not sup.finished_hold:
+            tau_end = traj.t_end
+            base_speed = math.hypot(*traj.base.sample(traj.tau(t))[2:4])
+            T_r = ramp_time(base_speed, self.rt.hold_accel, self.rt.hold_min_s)
+            # a ramp from rate 1 to 0 over T_r covers T_r / 2 of trajectory time
+            late_tau = tau_end is not None and traj.timeline.rate == 1.0 and traj.tau(t) >= tau_end - T_r / 2
+            late_run = self.duration_s is not None and t >= self.duration_s - T_r
+            if late_tau or late_run:
+                traj.ramp(t, 0.0, T_r)
+                sup.hold_at_end(now, "end of the trajectory" if late_tau else f"end of the run ({self.duration_s:g} s)")
+        elif sup.state == HOLDING and sup.finished_hold and not self.finished and traj.timeline.settled(t):
+            self.finished = True
+            sup.events.append((now, "INFO", "holding at the last point"))
     # -- read
     def receive(self, msg: can.Message, now: float):
         """Validate and route one frame; returns the Sync tick for a Sync frame, else None."""
@@ -194,7 +296,9 @@ class ControllerNode:
         elif cid == self.estop_id:
             sup.on_estop(now)
             self._flush_events()
-        elif cid == self.drive_id and sup.state == RUNNING:
+        elif cid == self.op_id:
+            self.operator_command(now, values[0], values[1])
+        elif cid == self.drive_id and sup.state in MOVING:
             sup.on_drive_status(now, DriveStatus(*values))
             self._flush_events()
         return None
@@ -224,29 +328,47 @@ class ControllerNode:
     def _law(self, now: float, t_run: float):
         """The control law for the supervisor's RUNNING period (lock-step: the Sync's time)."""
         t = self._sync_tick * self.T if self._sync_tick is not None and self.sync else t_run
-        out = self.ctrl.command(t, now)
-        self._est_tuple = self.ctrl.state()
+        if self.sup.state == HOLDING and self.traj.timeline.rate == 0.0 and self.traj.speed(t) < HOLD_SPEED:
+            # the reference has (all but) stopped: the stand-still law holds the robot there
+            # (the tracking law's dynamic extension is singular at rest); the model coasts on it
+            self._est_tuple = state = self.ctrl.state()
+            ref = self.traj.sample(t)
+            torque, e1, e2 = hold_torques(self.robot, state, ref, self.d0)
+            if self._hold_from is None:     # bumpless: from the law's last torque over HOLD_BLEND_S
+                self._hold_from = (t, self.sup.torque)
+            x = (t - self._hold_from[0]) / HOLD_BLEND_S
+            if x < 1.0:
+                k = x * x * (3.0 - 2.0 * x)
+                torque = tuple(k * h + (1.0 - k) * f for h, f in zip(torque, self._hold_from[1]))
+            self.ctrl.coast(now, torque)
+            out = ControlOutput.idle(t, torque)
+            out.ref, out.e1, out.e2 = ref, e1, e2
+        else:
+            self._hold_from = None
+            out = self.ctrl.command(t, now)
+            self._est_tuple = self.ctrl.state()
         self.last_out = out
         return out
 
     def update(self, now: float, sync_tick: int | None = None) -> list[tuple[int, bytes]]:
         """One control period at time ``now``: the state machine and the law; returns the
         four torque frames and CtrlStatus to send."""
-        stale_periods = self.rt.stale_periods
-        if self.raw:   # freshness of the gyro/wheel samples; the fusion holds the state
-            fresh = self.raw_time is not None and self.tick_count - self.est_new_tick <= stale_periods
-            self.age = now - self.raw_time if self.raw_time is not None else math.nan
-        else:
-            est = self.est
-            fresh = est is not None and self.tick_count - self.est_new_tick <= stale_periods
-            self.age = self._since(now, est.time) if est is not None else math.nan
+        fresh, self.age = self._fresh(now)
         self._sync_tick = sync_tick
         sup = self.sup
         sup.step(now, fresh, self.age, self.tick_count - self.est_new_tick, self._law)
-        frames = self.io.tx.tick_frames(self.tick_count if self.last_sync_tick is None else self.last_sync_tick,
-                                     sup.torque, int(sup.state), int(sup.fault), self.overruns)
+        if self.operated and sup.state in MOVING:
+            self._end_check(now)
+        tick = (self.tick_base + self.tick_count) % self._tick_modulo if self.last_sync_tick is None else self.last_sync_tick
+        frames = self.io.tx.tick_frames(tick, sup.torque, int(sup.state), int(sup.fault), self.overruns, sup.enable)
         self._flush_events()
         return frames
+
+    def closing_frames(self, now: float) -> list[tuple[int, bytes]]:
+        """The run's last frames: zero torque, Enable=0, the state as it is."""
+        sup = self.sup
+        tick = (self.tick_base + self.tick_count) % self._tick_modulo if self.last_sync_tick is None else self.last_sync_tick
+        return self.io.tx.tick_frames(tick, ZERO4, int(sup.state), int(sup.fault), self.overruns, False)
 
     # -- write (the loop sends the frames update returned, then reports here)
     def sent(self, now: float, frames: list, n: int, exc: Exception | None) -> None:

@@ -15,19 +15,29 @@ below and the outputs into frames.
   ``singular_speed`` for longer than ``singular_s``, an emergency stop frame, the drives
   reporting their watchdog tripped, a fault or a latched e-stop (DriveStatus).
 - FAULT: a safe stop, zero torque at once or a linear ramp to zero over ``ramp_s``; then
-- STOPPED: zero torque until :meth:`rearm` (the CLI maps SIGUSR1 to it).
+- STOPPED: zero torque until :meth:`rearm` (the CLI maps SIGUSR1 to it; RESET does the same).
 
-A stop request (SIGINT/SIGTERM) takes the same safe stop, with fault code NONE.
+Under an operator (``runtime.start: operator``, the robot's way) the controller comes up
+DISARMED (zero torque, drives not enabled) and moves nothing until ARM (ARMED: drives enabled,
+zero torque) and START (RUNNING, from the pose it is in); HOLD: HOLDING, the law on a reference
+brought to rest on the path; RESUME: RUNNING again; ABORT: the safe stop; RESET: STOPPED ->
+DISARMED. With ``start: auto`` the operator's commands work the same, but the run starts by
+itself at the first fresh estimate (WAIT_ESTIMATE), as in simulation and HIL.
+
+A stop request (SIGINT/SIGTERM) takes the same safe stop, with fault code NONE. So does the end
+of the scenario (estimates ending once its duration is over: the simulator has finished).
 """
 from __future__ import annotations
 
 import math
 from typing import Callable
 
-from .can.codec import ControllerState, DriveStatus, FaultCode
+from .can.codec import ControllerState, DriveStatus, FaultCode, OperatorCommand
 
 INIT, WAIT_ESTIMATE, RUNNING, FAULT, STOPPED = (ControllerState.INIT, ControllerState.WAIT_ESTIMATE,
                                                 ControllerState.RUNNING, ControllerState.FAULT, ControllerState.STOPPED)
+DISARMED, ARMED, HOLDING = ControllerState.DISARMED, ControllerState.ARMED, ControllerState.HOLDING
+MOVING = (RUNNING, HOLDING)          # the law runs
 STATE_NAMES = {s: s.name for s in ControllerState}
 ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
@@ -35,8 +45,11 @@ ZERO4 = (0.0, 0.0, 0.0, 0.0)
 class Supervisor:
     """``step`` once per control period; the ``on_*`` inputs as frames and failures come in."""
 
-    def __init__(self, runtime, eta1_min: float):
+    def __init__(self, runtime, eta1_min: float, scenario_end_s: float = math.inf):
         self.rt, self.eta1_min = runtime, eta1_min
+        self.operator = runtime.start == "operator"
+        self.scenario_end_s = scenario_end_s    # run time after which estimates may end the run
+        self.ended = False              # stopped by the end of the scenario, not a fault
         self.state = INIT
         self.fault = FaultCode.NONE
         self.torque = ZERO4
@@ -46,6 +59,7 @@ class Supervisor:
         self.singular_since: float | None = None
         self.ramp_from, self.ramp_t0 = ZERO4, 0.0
         self.invalid_window: list[float] = []   # times of rejected estimate frames (last second)
+        self.finished_hold = False      # HOLDING at the end of the trajectory: START runs anew
         self.events: list[tuple[float, str, str]] = []
 
     # -- transitions
@@ -69,8 +83,8 @@ class Supervisor:
 
     # -- inputs
     def on_bus_error(self, now: float, why: str, running_only: bool = True) -> None:
-        """An error frame or a failed receive (only while RUNNING), or a failed send (any time)."""
-        if not running_only or self.state == RUNNING:
+        """An error frame or a failed receive (only while the law runs), or a failed send (any time)."""
+        if not running_only or self.state in MOVING:
             self.trip(now, FaultCode.BUS_ERROR, why)
 
     def on_invalid_estimate(self, now: float) -> None:
@@ -79,7 +93,7 @@ class Supervisor:
         w.append(now)
         while w and w[0] < now - 1.0:
             w.pop(0)
-        if len(w) > self.rt.invalid_limit and self.state == RUNNING:
+        if len(w) > self.rt.invalid_limit and self.state in MOVING:
             self.trip(now, FaultCode.ESTIMATE_INVALID, f"{len(w)} invalid estimate frames within 1 s")
 
     def on_estop(self, now: float) -> None:
@@ -87,7 +101,7 @@ class Supervisor:
         self.trip(now, FaultCode.ESTOP, "emergency stop frame received")
 
     def on_drive_status(self, now: float, d: DriveStatus) -> None:
-        if self.state != RUNNING:
+        if self.state not in MOVING:
             return
         if d.estop_latched:
             self.estop = True
@@ -101,13 +115,54 @@ class Supervisor:
         self.stop_requested = True
 
     def rearm(self, now: float) -> bool:
-        """STOPPED (and no e-stop latched) -> WAIT_ESTIMATE; True if it did (the node resets
-        the law and its estimate then)."""
+        """STOPPED (and no e-stop latched) -> WAIT_ESTIMATE (DISARMED under an operator); True
+        if it did (the node resets the law and its estimate then)."""
         if self.state == STOPPED and not self.estop:
             self.fault = FaultCode.NONE
-            self._set_state(now, WAIT_ESTIMATE, why="re-armed")
+            self.ended = False
+            self._set_state(now, DISARMED if self.operator else WAIT_ESTIMATE, why="re-armed")
             return True
         return False
+
+    def on_command(self, now: float, cmd: int, fresh: bool, age: float) -> str | None:
+        """An operator command; returns what the node is to do ("start", "hold", "resume",
+        "rearm") or None. Each command is idempotent: a repeat in its target state does nothing."""
+        if self.state == INIT:          # a command before the first period: from where that leads
+            self._set_state(now, DISARMED if self.operator else WAIT_ESTIMATE)
+        st = self.state
+        if cmd == OperatorCommand.ARM and st == DISARMED:
+            self._set_state(now, ARMED, why="ARM")
+        elif cmd == OperatorCommand.START and (st == ARMED or st == HOLDING and self.finished_hold):
+            if self.estop or not fresh or not age <= self.rt.max_age_s:
+                why = "e-stop latched" if self.estop else "no fresh estimate" if not fresh else f"estimate {age * 1e3:.0f} ms old"
+                self.events.append((now, "WARNING", f"START refused: {why}"))
+                return None
+            self.t_run0 = now
+            self.finished_hold = False
+            self._set_state(now, RUNNING, why="START")
+            return "start"
+        elif cmd == OperatorCommand.HOLD and st == RUNNING:
+            self._set_state(now, HOLDING, why="HOLD")
+            return "hold"
+        elif cmd == OperatorCommand.RESUME and st == HOLDING and not self.finished_hold:
+            self._set_state(now, RUNNING, why="RESUME")
+            return "resume"
+        elif cmd == OperatorCommand.ABORT and st in (ARMED, WAIT_ESTIMATE, RUNNING, HOLDING):
+            self.trip(now, FaultCode.NONE, "ABORT from the operator")
+        elif cmd == OperatorCommand.RESET and self.rearm(now):
+            return "rearm"
+        return None
+
+    def hold_at_end(self, now: float, why: str) -> None:
+        """The trajectory (or the run's duration) is over: hold at its last point."""
+        if self.state == RUNNING:
+            self._set_state(now, HOLDING, why=why)
+        self.finished_hold = True
+
+    @property
+    def enable(self) -> bool:
+        """Whether the drives are to apply torque (not before ARM under an operator)."""
+        return self.state not in (INIT, DISARMED)
 
     # -- the period
     def step(self, now: float, fresh: bool, age: float, stale_for: int, law: Callable):
@@ -118,20 +173,25 @@ class Supervisor:
         ``ref``, ``eta1``). Returns that output or None; ``torque`` is what to command."""
         rt, st = self.rt, self.state
         if st == INIT:
-            self._set_state(now, WAIT_ESTIMATE)
-            st = WAIT_ESTIMATE
-        if self.stop_requested and st in (WAIT_ESTIMATE, RUNNING):
+            st = DISARMED if self.operator else WAIT_ESTIMATE
+            self._set_state(now, st, why="waiting for ARM and START" if self.operator else "")
+        if self.stop_requested and st in (ARMED, WAIT_ESTIMATE, RUNNING, HOLDING):
             self.trip(now, FaultCode.NONE, "stop requested (signal)")
             st = self.state
         out = None
+        if st in (DISARMED, ARMED):
+            self.torque = ZERO4
         if st == WAIT_ESTIMATE:
             self.torque = ZERO4
             if fresh and age <= rt.max_age_s and not self.estop:
                 self.t_run0 = now
                 self._set_state(now, RUNNING, why=f"estimate age {age * 1e3:.1f} ms")
                 st = RUNNING
-        if st == RUNNING:
-            if not fresh:
+        if st in MOVING:
+            if not fresh and now - self.t_run0 >= self.scenario_end_s:
+                self.ended = True
+                self.trip(now, FaultCode.NONE, f"end of the scenario: no estimates after its {self.scenario_end_s:g} s")
+            elif not fresh:
                 self.trip(now, FaultCode.ESTIMATE_TIMEOUT, f"no newer estimate for {stale_for} periods")
             elif age > rt.max_age_s:
                 self.trip(now, FaultCode.ESTIMATE_TIMEOUT, f"estimate {age * 1e3:.0f} ms old")

@@ -26,6 +26,13 @@ class PaperController:
         self.law.reset(xi0)
         self.x = None
 
+    def restart(self, xi0: float) -> None:
+        """A new run of the law (START): its states reset, the estimate kept."""
+        self.law.reset(xi0)
+
+    def coast(self, now: float, motor_torque) -> None:
+        """A tick the law did not command (a hold's stand-still law): nothing to advance."""
+
     def observe(self, t_m: float, values) -> None:
         self.x = tuple(values)
 
@@ -39,13 +46,14 @@ class PaperController:
         return self.law.step(t, *self.x)
 
 
-def make_controller(scenario, initial_state=None):
+def make_controller(scenario, initial_state=None, trajectory=None):
     """The configured variant; in raw-sensor mode a fusion-based one, primed with the initial
-    state (a robot knows where it starts; GPS alone has no heading at rest)."""
+    state (a robot knows where it starts; GPS alone has no heading at rest). ``trajectory``:
+    what the law tracks (default: the scenario's, as configured)."""
     c = scenario.controller
-    robot, traj_cfg = scenario.robot, scenario.trajectory
+    robot = scenario.robot
     from .trajectory import make_trajectory
-    traj = make_trajectory(traj_cfg)
+    traj = trajectory or make_trajectory(scenario.trajectory)
     raw = scenario.controller.input == "raw"
     if c.variant == "enhanced":
         ctrl = EnhancedController(robot, c, traj, scenario.initial.xi)

@@ -245,8 +245,8 @@ def test_each_reject_reason_is_produced_and_counted(codec):
     counter15 = (15 << 8) | (1 << 12)
     assert v.check(tid, frame_with_crc(codec, "TorqueCmd1", counter15)) is None
     assert v.last_reason == "out_of_range"
-    state7 = (0 << 8) | (7 << 12)  # CtrlStatus.State 7 is not in [0|4]
-    assert v.check(codec.frame_id("CtrlStatus"), frame_with_crc(codec, "CtrlStatus", state7)) is None
+    state8 = (0 << 8) | (8 << 12)  # CtrlStatus.State 8 is not in [0|7]
+    assert v.check(codec.frame_id("CtrlStatus"), frame_with_crc(codec, "CtrlStatus", state8)) is None
     assert v.last_reason == "out_of_range"
     assert v.check(tid, None) is None and v.last_reason == "bad_frame_type"
 

@@ -159,6 +159,13 @@ class CountingNode:
         self.stopped = False
         self.in_tick = False
         self.received_in_tick = 0
+        self.finished = False             # a run that ends by itself (held at its end): never here
+        self.sup = types.SimpleNamespace(operator=False, ended=False)
+        self.closing = []
+
+    def closing_frames(self, now):
+        self.closing.append(now)
+        return [(0x100, b"\x00")]
 
     def receive(self, msg, now):
         self.frames.append(msg.data[0])

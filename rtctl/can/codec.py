@@ -64,6 +64,20 @@ class ControllerState(IntEnum):
     RUNNING = 2
     FAULT = 3
     STOPPED = 4
+    DISARMED = 5
+    ARMED = 6
+    HOLDING = 7
+
+
+class OperatorCommand(IntEnum):
+    """OperatorCmd.Command."""
+    NONE = 0
+    ARM = 1
+    START = 2
+    HOLD = 3
+    RESUME = 4
+    ABORT = 5
+    RESET = 6
 
 
 class FaultCode(IntEnum):
@@ -454,6 +468,7 @@ RAW_SENSOR_MESSAGES = ("GpsPosition", "GpsFixInfo", "GyroYawRate", "WheelSpeedsF
 
 # The enums above against the DBC's value tables: checked when a codec is built from a DBC.
 ENUM_SIGNALS = ((ControllerState, "CtrlStatus", "State"), (FaultCode, "CtrlStatus", "Fault"),
+                (OperatorCommand, "OperatorCmd", "Command"),
                 (FaultCode, "EStop", "Reason"), (DriveFault, "DriveStatus", "Fault"),
                 (EStopSource, "EStop", "Source"), (GpsFixType, "GpsFixInfo", "FixType"))
 
