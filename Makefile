@@ -12,6 +12,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev,plots]'
+	if command -v npm >/dev/null; then npm ci --prefix tools/mcapjs --no-audit --no-fund --silent; fi
 	touch $(STAMP)
 
 venv: $(STAMP)

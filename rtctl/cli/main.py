@@ -15,6 +15,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 SUBCOMMANDS = {
     "run": "Run the controller as a CAN node (the robot, or HIL against firmware-sim).",
     "op": "Send an operator command (arm, start, hold, resume, abort, reset) or read the controller's status.",
+    "live": "Serve a live view of the bus to Foxglove (WebSocket on 127.0.0.1; needs rtctl[live]).",
     "scenarios": "List the shipped scenarios (and the section files a scenario can include by name).",
 }
 # Packages installed alongside add subcommands as entry points of this group: a module with
