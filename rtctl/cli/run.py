@@ -6,6 +6,10 @@ permission, disk full), the controller runs with logging off; a write that fails
 full) is a warning on stderr at that moment and control goes on; either way the summary says
 so (``log_error``) and the exit code is 4.
 SIGINT/SIGTERM: safe stop, log flushed, exit 0. SIGUSR1: re-arm after a fault stop.
+Exit codes: 0 clean, 1 ended in a fault, 2 bad configuration, 3 an internal error (an
+exception: the traceback on stderr), 4 ran without a fault but its flight record is incomplete
+or absent. deploy/rtctl.service restarts on 3 and on a crash by signal, not on 1 (a fault stop
+is deliberate) or 2 (a restart would not fix the file). (EXIT_CODES below: the --help epilog.)
 """
 from __future__ import annotations
 
