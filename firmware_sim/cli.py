@@ -19,7 +19,7 @@ import time
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # before numpy loads; see rtctl/cli/main.py
 
 from rtctl.cli.common import (add_dbc_argument, add_scenario_arguments, dbc_overrides, output_file_error,  # noqa: E402
-                              print_summary, scenario_path)
+                              print_summary, scenario_path, unwritable)
 from rtctl.cli.main import quiet_exits  # noqa: E402
 
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
@@ -43,6 +43,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-timeout", type=float, default=30.0, metavar="S",
                    help="give up when no controller answers within S seconds (default 30)")
     return p
+
+
+def _warn_once(log: str):
+    """The recorder's on_chunk_failed: the first failed write, said at that moment (the summary's
+    log_write_errors counts them all)."""
+    said = []
+
+    def warn(error: str) -> None:
+        if not said:
+            said.append(error)
+            print(f"firmware-sim: warning: --log {log}: write failed ({error}); the run goes on, the record is "
+                  "incomplete", file=sys.stderr, flush=True)
+    return warn
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,9 +106,14 @@ def _main(argv: list[str] | None = None) -> int:
         if args.log:
             from rtctl.flightlog import run_attachments, run_metadata
             from rtctl.recorder import Recorder
-            rec = Recorder(args.log, metadata=run_metadata(scenario, "firmware-sim", mode=args.mode),
-                           attachments=run_attachments(scenario, node.terrain.base), threaded=True,
-                           inline=args.mode == "lockstep")   # lock-step writes while it waits
+            existed = os.path.lexists(args.log)
+            try:
+                rec = Recorder(args.log, metadata=run_metadata(scenario, "firmware-sim", mode=args.mode),
+                               attachments=run_attachments(scenario, node.terrain.base), threaded=True,
+                               inline=args.mode == "lockstep")   # lock-step writes while it waits
+            except OSError as exc:      # e.g. disk full: before the run, so nothing ran
+                return fail(unwritable(args.log, exc, existed))
+            rec.on_chunk_failed = _warn_once(args.log)
             node.set_recorder(rec, time.monotonic() if args.mode == "realtime" else 0.0)
         stop = lambda: bool(stopping)  # noqa: E731
         t_wall = time.monotonic()
@@ -110,13 +128,18 @@ def _main(argv: list[str] | None = None) -> int:
         node.log(node.now, "INFO", f"end of run ({ended}): {node.ticks} ticks")
     finally:
         if rec is not None:
-            rec.close()
+            try:
+                rec.close()
+            except OSError as exc:      # its end could not be written (disk full): the summary still comes
+                rec.write_errors += 1
+                rec.last_error = f"{type(exc).__name__}: {exc}"
         can_node.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
     summary.update(stray_datagrams=stray_datagrams(can_node.bus))
     if rec is not None:
-        summary.update(log_dropped=rec.dropped, log_queue_peak=rec.queue_peak)
+        summary.update(log_dropped=rec.dropped, log_queue_peak=rec.queue_peak, log_write_errors=rec.write_errors,
+                       log_error=rec.last_error)
     if ended in ("lockstep_timeout", "start_timeout"):
         print(f"firmware-sim: {'no controller answered' if ended == 'start_timeout' else 'the controller stopped answering'}"
               f" ({ended}) after {node.ticks} ticks", file=sys.stderr)

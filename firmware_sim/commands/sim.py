@@ -7,7 +7,8 @@ from rtctl.cli.common import add_scenario_arguments, load, output_file_error, pr
 
 HELP = "Run a scenario in-process (controller and plant on a simulated clock)."
 EXIT_CODES = ("Exit codes: 0 the run completed, 1 it diverged, 2 bad configuration or usage (nothing ran: the "
-              "scenario, an override, a --log that cannot be written), 130 interrupted (Ctrl-C: the --log so far "
+              "scenario, an override, a --log that cannot be written; or the disk filled as the log was written: "
+              "the error says so), 130 interrupted (Ctrl-C: the --log so far "
               "is closed, complete as far as it goes), 141 stdout closed before the summary was written.")
 
 
@@ -40,6 +41,11 @@ def run(args) -> int:
     if args.log and output_file_error(args.log):     # before the run: nothing written, nothing lost
         print(f"error: {output_file_error(args.log)}", file=sys.stderr)
         return 2
-    result = run_sim(scenario, args.log, args.wire)
+    try:
+        result = run_sim(scenario, args.log, args.wire)
+    except OSError as exc:          # the log failed as it was written (disk full): no summary of a cut run
+        print(f"error: --log {args.log}: write failed ({exc.strerror or exc}); the run stopped, what was "
+              f"written is kept (incomplete)", file=sys.stderr)
+        return 2
     print_summary({**result.summary(), **scenario.models()}, args.json, scenario.warnings)
     return 1 if result.diverged else 0

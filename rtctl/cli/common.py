@@ -75,6 +75,17 @@ def output_dir_error(path, option: str = "--out") -> str | None:
     return None if os.access(q, os.W_OK) else f"{option} {path}: permission denied (cannot create {p} in {q}/)"
 
 
+def unwritable(path, exc: OSError, existed: bool, option: str = "--log") -> str:
+    """The one line for an output file that failed as it was written (disk full): what was begun
+    of it is removed when it did not exist before (a header is no log), and the line says so."""
+    if not existed and os.path.isfile(path):
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    return f"{option} {path}: cannot write ({exc.strerror or exc})" + ("" if existed else "; nothing left behind")
+
+
 def add_dbc_argument(parser) -> None:
     parser.add_argument("--dbc", metavar="FILE.dbc",
                         help="the robot's own DBC (overrides bus.dbc; default: the shipped atrv2.dbc)")
