@@ -291,9 +291,43 @@ def test_run_with_an_unusable_log_runs_with_logging_off(log):
     assert Path("/dev/full").exists()
 
 
+def _mount_tmpfs(d: Path, size: str):
+    d.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(d)], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    return d
+
+
+def fill(d: Path) -> None:
+    """Fill the file system of ``d`` to the last byte."""
+    with open(d / "filler", "wb", buffering=0) as f:
+        block = b"\0" * 4096
+        try:
+            while True:
+                f.write(block)
+        except OSError:
+            pass
+        try:
+            while True:
+                f.write(b"\0")
+        except OSError:
+            pass
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """A 4 MB tmpfs to fill up (root only)."""
+    d = _mount_tmpfs(tmp_path / "small", "4m")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", str(d)], check=False)
+
+
 @pytest.fixture
 def tiny_fs(tmp_path):
-    """A 64 kB tmpfs: room for a log's header, not for its records (root only)."""
+    """A 64 kB tmpfs: too small for a log's header and attachments (root only)."""
     d = tmp_path / "tiny"
     d.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(d)], capture_output=True, text=True)
@@ -305,10 +339,12 @@ def tiny_fs(tmp_path):
         subprocess.run(["umount", str(d)], check=False)
 
 
-def test_run_disk_full_warns_at_once_goes_on_and_exits_4(tiny_fs):
-    log = tiny_fs / "run.mcap"
+def test_run_disk_full_warns_at_once_goes_on_and_exits_4(small_fs):
+    log = small_fs / "run.mcap"
     p = popen(RTCTL, "run", "paper", *udp_args(), "--log", str(log), "--json")
-    line = p.stderr.readline()              # the first line: the moment the first write failed
+    wait_for(lambda: chunk_written(log), 60, "the run's first chunk", p)
+    fill(small_fs)                          # the disk fills up during the run
+    line = p.stderr.readline()              # the first line: the moment the next write failed
     assert line.startswith(f"warning: flight record {log}: write failed (OSError: [Errno 28]"), line
     assert p.poll() is None                 # ... said while the controller runs on
     out, err = interrupt(p)                 # SIGINT: its safe stop, then the summary
@@ -348,3 +384,15 @@ def test_stray_datagrams_are_counted_and_dropped_by_both_nodes(tmp_path, node):
         assert p.returncode == 0 and stats["fault"] == "NONE" and stats["recv_failures"] == 0
     else:
         assert p.returncode == 1 and stats["ended"] == "start_timeout"
+
+
+def test_simulators_on_a_full_disk_say_so_in_one_line(tiny_fs):
+    """firmware-sim's --log that cannot take its header: refused before the run, nothing left
+    behind; rtctl sim's log filling up mid-run: one line, what was written kept."""
+    p = run(FIRMWARE_SIM, "paper", *udp_args(), "--start-timeout", "1", "--log", str(tiny_fs / "truth.mcap"))
+    assert p.returncode == 2 and one_line(p.stderr) == \
+        f"firmware-sim: error: --log {tiny_fs / 'truth.mcap'}: cannot write (No space left on device); nothing left behind"
+    assert list(tiny_fs.iterdir()) == []
+    p = run(RTCTL, "sim", "paper", "--log", str(tiny_fs / "sim.mcap"))
+    assert p.returncode == 2 and one_line(p.stderr).startswith(
+        f"error: --log {tiny_fs / 'sim.mcap'}: write failed (No space left on device)") and p.stdout == ""
