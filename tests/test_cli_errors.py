@@ -136,12 +136,14 @@ def test_socketcan_absent_names_the_bus_and_what_to_use_instead(cmd, tmp_path):
 
 
 @pytest.mark.parametrize("cmd", [["rtctl", "sim"], ["rtctl", "run"], ["firmware-sim"]])
-def test_unknown_scenario_lists_the_shipped_ones(cmd):
+@pytest.mark.parametrize("name, says", [("nosuch", "nosuch: no such file and no shipped scenario"),
+                                        ("nosuch.yaml", "nosuch.yaml: no such file (the shipped scenarios go by name")])
+def test_unknown_scenario_lists_the_shipped_ones(cmd, name, says):
     from rtctl.resources import scenario_names
     argv = [*(RTCTL if cmd[0] == "rtctl" else FIRMWARE_SIM), *cmd[1:]]
-    p = run(argv, "nosuch", "--interface", "udp_multicast") if "sim" not in cmd else run(argv, "nosuch")
+    p = run(argv, name, "--interface", "udp_multicast") if "sim" not in cmd else run(argv, name)
     line = one_line(p.stderr)
-    assert p.returncode == 2 and "nosuch: no such file and no shipped scenario" in line
+    assert p.returncode == 2 and line.startswith(f"{'firmware-sim: ' if cmd[0] == 'firmware-sim' else ''}error: {says}")
     assert all(name in line for name in scenario_names())
 
 

@@ -23,8 +23,11 @@ def scenario_path(name: str) -> Path:
     lists the shipped ones."""
     from ..resources import scenario_file, scenario_names
     p = Path(name)
-    if p.exists() or p.suffix in (".yaml", ".yml"):
+    if p.exists():
         return p
+    if p.suffix in (".yaml", ".yml"):
+        raise ConfigError(f"{name}: no such file (the shipped scenarios go by name, without .yaml: "
+                          f"{', '.join(scenario_names())}; rtctl scenarios lists them)")
     shipped = scenario_file(name)
     if shipped is None:
         raise ConfigError(f"{name}: no such file and no shipped scenario of that name "
