@@ -25,8 +25,9 @@ from rtctl.cli.main import quiet_exits  # noqa: E402
 EXIT = {"complete": 0, "signal": 0, "controller_stopped": 0, "lockstep_timeout": 1, "start_timeout": 1}
 EXIT_CODES = ("Exit codes: 0 the run ended (complete, SIGINT/SIGTERM, or the controller stopped and went quiet); "
               "1 no controller answered, or its lock-step answers stopped; 2 bad configuration or usage (a scenario, "
-              "bus or DBC error, a bus that will not open, a --log that cannot be written: nothing ran); 141 stdout "
-              "closed before the summary was written (a pipe's reader went away).")
+              "bus or DBC error, a bus that will not open, a --log that cannot be written: nothing ran); 130 Ctrl-C "
+              "during start-up (in the run SIGINT ends it: 0); 141 stdout closed before the summary was written "
+              "(a pipe's reader went away).")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,12 +23,14 @@ from dataclasses import replace
 from .common import add_dbc_argument, add_scenario_arguments, load
 
 #: ``rtctl run``'s exit codes (its --help epilog; docs/on-the-robot.md)
-EXIT_CODES = ("Exit codes: 0 the run ended cleanly (duration, end, SIGINT/SIGTERM); 1 it ended in a fault stop; "
+EXIT_CODES = ("Exit codes: 0 the run ended cleanly (duration, end, SIGINT/SIGTERM); 1 it ended in a fault stop "
+              "(whatever became of its record); "
               "2 bad configuration or usage (nothing ran: a scenario, bus or DBC error, a bus that will not open); "
               "3 an internal error (the traceback on stderr); 4 it ran without a fault but its flight record is "
               "incomplete or absent (a write failed, e.g. disk full, or the log was unusable at start and it ran "
-              "with logging off). deploy/rtctl.service restarts on 3 and on a crash by signal, not on 1 (a fault stop "
-              "is deliberate) or 2 (a restart would not fix the file).")
+              "with logging off); 130 Ctrl-C during start-up, before the loop (in the loop SIGINT is the safe stop: 0); "
+              "141 stdout closed before the statistics were written. deploy/rtctl.service restarts on 3 and on a "
+              "crash by signal, not on 1 (a fault stop is deliberate) or 2 (a restart would not fix the file).")
 
 
 def add_arguments(parser) -> None:
