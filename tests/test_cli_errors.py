@@ -398,3 +398,18 @@ def test_simulators_on_a_full_disk_say_so_in_one_line(tiny_fs):
     p = run(RTCTL, "sim", "paper", "--log", str(tiny_fs / "sim.mcap"))
     assert p.returncode == 2 and one_line(p.stderr).startswith(
         f"error: --log {tiny_fs / 'sim.mcap'}: write failed (No space left on device)") and p.stdout == ""
+
+
+@pytest.mark.parametrize("argv, codes", [
+    ([*RTCTL, "run"], (0, 1, 2, 3, 4, 130, 141)),
+    ([*RTCTL, "sim"], (0, 1, 2, 130, 141)),
+    ([*RTCTL, "demo"], (0, 1, 2, 130, 141)),
+    ([*RTCTL, "sweep"], (0, 1, 2, 130, 141)),
+    (FIRMWARE_SIM, (0, 1, 2, 130, 141)),
+])
+def test_each_command_documents_its_exit_codes_in_its_help(argv, codes):
+    import re
+    p = run(argv, "--help")
+    assert p.returncode == 0
+    epilog = " ".join(p.stdout.split("Exit codes:", 1)[1].split())
+    assert sorted(int(c) for c in re.findall(r"(?:^|[;,] )(\d+) ", epilog)) == sorted(codes), epilog

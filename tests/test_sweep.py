@@ -385,3 +385,15 @@ def test_mismatch_report_counts_the_aims_per_variant_and_band():
     worst = [ln for ln in lines if ln.startswith("- index")]
     assert worst[0].startswith("- index 7") and worst[1].startswith("- index 5")
     assert "rtctl sim /x/paper.yaml --set sensors.estimates.delay_s=0.06" in text
+
+
+def test_check_points_loads_every_point_as_its_run_would(tmp_path):
+    """The preflight loads one column of values at a time; a combination refused only together
+    (settle_s >= duration_s on one point) is caught by check_points (what --dry-run runs)."""
+    s = sw.load_sweep(spec(tmp_path, scenario=str(SCENARIOS / "paper.yaml"), mode="grid",
+                           axes={"duration_s": [3, 20], "settle_s": [1, 10]}))
+    pts = sw.points(s)
+    sw.preflight(s)                         # each column loads: (3, 1) and (20, 10)
+    with pytest.raises(ConfigError, match=r"point 1 \(duration_s=3, settle_s=10\) is refused: .*settle_s"):
+        sw.check_points(s, pts)
+    sw.check_points(s, [p for p in pts if p.index != 1])
