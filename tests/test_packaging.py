@@ -3,6 +3,7 @@ one's own including shipped files by name, bus.dbc / --dbc, --version, python -m
 rtctl scenarios, and rtctl_log standing on its own. (The wheel itself: tools/wheel_check.sh,
 run by .ci/run.)"""
 import json
+from dataclasses import replace
 import subprocess
 import sys
 from importlib.metadata import version
@@ -78,8 +79,8 @@ def test_own_scenario_includes_shipped_files_by_name(tmp_path):
     shipped = load_scenario(resources.scenario_file("robot"))
     assert own.robot == shipped.robot
     assert own.controller == shipped.controller and own.controller.variant == "enhanced"
-    assert own.trajectory == shipped.trajectory
-    assert own.terrain == shipped.terrain
+    assert own.trajectory == replace(shipped.trajectory, anchor="world")    # the robot's begins where START is
+    assert own.terrain == load_scenario(resources.scenario_file("paper")).terrain
     assert Path(own.terrain.file) == resources.shipped("terrain", "reference-grid.csv")   # the grid beside the shipped terrain
 
 
@@ -219,7 +220,7 @@ def test_every_package_of_the_checkout_is_in_the_wheel_list():
 
 
 def test_rtctl_run_exits_3_on_an_internal_error(monkeypatch, capsys):
-    """deploy/rtctl.service restarts on 3 (RestartPreventExitStatus=1 2): an exception must not
+    """deploy/rtctl.service restarts on 3 (RestartPreventExitStatus=1 2 4): an exception must not
     leave with Python's 1, the fault stop's code."""
     import rtctl.cli.run as run_cmd
     from rtctl.cli.main import main
@@ -237,9 +238,10 @@ def test_the_service_restarts_on_what_rtctl_run_documents():
     unit = configparser.ConfigParser(strict=False, interpolation=None)
     unit.read_string((ROOT / "deploy" / "rtctl.service").read_text())
     svc = unit["Service"]
-    assert svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"].split() == ["1", "2"]
-    doc = (ROOT / "rtctl" / "cli" / "run.py").read_text()
-    assert "0 clean, 1 ended in a fault, 2 bad configuration, 3 an internal error" in doc
+    assert svc["Restart"] == "on-failure" and svc["RestartPreventExitStatus"].split() == ["1", "2", "4"]
+    from rtctl.cli.run import EXIT_CODES     # what `rtctl run --help` says of each code
+    for code, what in (("1", "fault stop"), ("2", "bad configuration"), ("3", "internal error"), ("4", "flight record")):
+        assert f"{code} " in EXIT_CODES and what in EXIT_CODES.split(f"; {code} " if code != "1" else f"; {code} ")[1][:80]
     assert svc["User"] == "rtctl" and "/etc/rtctl/robot.yaml" in svc["ExecStart"]
 
 
