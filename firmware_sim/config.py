@@ -218,6 +218,11 @@ class SimScenario(Scenario):
         """The robot the plant simulates: ``robot`` with ``plant.robot``'s keys replaced."""
         return replace(self.robot, **self.plant.robot.given())
 
+    def log_terrain(self):
+        """The soil, for the flight records' terrain attachment (rtctl.flightlog.run_attachments)."""
+        from .terrain import make_terrain
+        return make_terrain(self.terrain)
+
     def models(self) -> dict:
         """Both robots, for summaries and log metadata: the controller's model and the plant."""
         return {**super().models(), "plant_robot": to_plain(self.plant_robot)}

@@ -64,7 +64,10 @@ def run_metadata(scenario, source: str, **extra) -> dict:
 
 
 def run_attachments(scenario, terrain=None) -> list:
-    """The scenario, the DBC and (``terrain``: an object with ``describe()``) the soil map."""
+    """The scenario, the DBC and (``terrain``: an object with ``describe()``; by default the one
+    a simulator's scenario describes, ``scenario.log_terrain()``) the soil map."""
+    if terrain is None and hasattr(scenario, "log_terrain"):
+        terrain = scenario.log_terrain()
     att = [("scenario.yaml", "application/yaml", yaml.safe_dump(scenario.to_dict(), sort_keys=False).encode())]
     dbc = Path(scenario.bus.dbc) if scenario.bus.dbc else dbc_path()   # the DBC the run used
     if dbc.is_file():

@@ -22,7 +22,7 @@ from .can.codec import (ESTIMATE_MESSAGES, RAW_SENSOR_MESSAGES, DriveStatus, Est
                         OperatorCommand, wrapped_age)
 from .flightlog import NS, encode_tick_parts
 from .model import wheel_odometry
-from .recorder import encode_can, encode_reject, log_message, pose_message, transform_message
+from .recorder import encode_can, encode_reject, log_message, path_scene_update, pose_message, transform_message
 from .controller import ControlOutput
 from .operation import HOLD_BLEND_S, HOLD_SPEED, OperatedTrajectory, hold_torques, ramp_time
 from .supervisor import (FAULT, HOLDING, INIT, MOVING, RUNNING, STATE_NAMES, STOPPED, WAIT_ESTIMATE, ZERO4,  # noqa: F401
@@ -135,6 +135,10 @@ class ControllerNode:
             # the pose at G as (t_ns, X, Y, theta); the writer builds the Foxglove messages
             self.ch_pose = recorder.register("/robot/pose", encode=lambda p: pose_message(*p))
             self.ch_tf = recorder.register("/tf", encode=lambda p: transform_message(*p))
+            # the path as the robot is to drive it, again at each START (it moves with the anchor)
+            self.ch_ref = recorder.register("/reference")
+            self._ref_duration = scenario.duration_s
+            self._put_reference(0.0)
 
     # -- the state machine's state, as the loops and the CLI read it
     @property
@@ -152,6 +156,12 @@ class ControllerNode:
     @property
     def stopped(self) -> bool:
         return self.sup.state == STOPPED
+
+    def _put_reference(self, now: float) -> None:
+        if self.rec is not None:
+            rb, t_ns = self.robot, int(now * NS)
+            self.rec.put(self.ch_ref, t_ns, path_scene_update(t_ns, self.traj.path(self._ref_duration),
+                                                              robot=(rb.a, rb.b, rb.t)))
 
     # -- events
     def event(self, now: float, level: str, text: str) -> None:
@@ -215,6 +225,7 @@ class ControllerNode:
             traj.ramp(0.0, 1.0, ramp_time(base_speed, rt.hold_accel, rt.hold_min_s))
             self.ctrl.restart(state[3] if state is not None else 0.0)
             self.finished = False
+            self._put_reference(now)
             sup.events.append((now, "INFO", f"trajectory {trajectory} from "
                                + (f"the start pose X = {state[0]:.2f}, Y = {state[1]:.2f}" if self.anchor == "start_pose"
                                   and state is not None else "its world coordinates")))

@@ -140,6 +140,18 @@ class OperatedTrajectory:
                 c * vx - sn * vy, sn * vx + c * vy, c * ax - sn * ay, sn * ax + c * ay,
                 c * jx - sn * jy, sn * jx + c * jy)
 
+    def path(self, duration: float, step: float = 0.25) -> list[tuple[float, float]]:
+        """The path as the robot is to drive it (in the anchor's frame), every ``step`` of the
+        trajectory's own time up to its end (or ``duration``): what the 3D view draws."""
+        end = self.base.t_end if self.base.t_end is not None else duration
+        c, sn = self.c, self.s
+        out = []
+        for k in range(int(end / step) + 1):
+            x, y = self.base.sample(k * step)[:2]
+            dx, dy = x - self.ox, y - self.oy
+            out.append((self.px + c * dx - sn * dy, self.py + sn * dx + c * dy))
+        return out
+
     def tau(self, t: float) -> float:
         return self.timeline.at(t)[0]
 

@@ -70,7 +70,8 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
               sim_mode="realtime", ctl_args=["--duration", "10"])
     ctl, sim = run.wait()
     gaps, longest_gap_s, n_received = estimate_gaps(run)
-    if not (ctl["state"] == "RUNNING" and ctl["fault"] == "NONE"):   # say what stopped it, and whose stall it was
+    # --duration ends under control: held at the run's end (issue 14), no fault
+    if not (ctl["state"] == "HOLDING" and ctl["fault"] == "NONE"):   # say what stopped it, and whose stall it was
         pytest.fail(f"controller {ctl}\nits last events {[m['message'] for _, m in messages(run.ctl_log, '/events')][-5:]}\n"
                     f"{gaps}\nsimulator: " + str({k: sim.get(k) for k in (
                         "ended", "ticks", "overruns", "max_lateness_s", "estimate_sets", "estimates_dropped",
