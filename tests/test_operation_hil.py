@@ -99,8 +99,9 @@ def test_a_session_through_rtctl_op(tmp_path):
     # the 3D view's reference: the configured path at the start, then the anchored one at each START
     refs = [m for _, m in messages(tmp_path / "ctl0.mcap", "/reference")]
     assert len(refs) == 3 and refs[2]["entities"][0]["lines"][0]["points"] != refs[0]["entities"][0]["lines"][0]["points"]
-    from rtctl_log.reader import open_log
-    assert open_log(str(tmp_path / "ctl0.mcap")).attachment("terrain.json") is not None   # the simulator's soil
+    from mcap.reader import make_reader
+    with open(tmp_path / "ctl0.mcap", "rb") as f:
+        assert "terrain.json" in {a.name for a in make_reader(f).iter_attachments()}   # the simulator's soil
     running = [t["error"]["pos_norm"] for t in ticks if t["state"] == "RUNNING" and "error" in t]
     assert len(running) > 1000
     assert max(running) < 0.3 and (sum(e * e for e in running) / len(running)) ** 0.5 < 0.06
