@@ -37,6 +37,9 @@ _FIELDS = {  # column -> path in rtctl.Tick
     "wake": ("wake_lateness_s",), "compute": ("compute_s",),
     "am": ("adaptation", "m"), "aI": ("adaptation", "I"), "amu": ("adaptation", "mu"), "afr": ("adaptation", "f_r"),
 }
+# the states in which the law runs; a tick in another carries zeros
+LAW_STATES = ("RUNNING", "HOLDING")
+_LAW_ONLY = ("ex", "ey", "evx", "evy", "eax", "eay", "pos", "rx", "ry", "tl", "tr")
 ADAPTED = (("am", "m", "mass m [kg]"), ("aI", "I", "yaw inertia I [kg m$^2$]"),
            ("amu", "mu", r"lateral friction $\mu$"), ("afr", "f_r", "rolling resistance $f_r$"))
 
@@ -66,11 +69,12 @@ def _get(d, path):
 def load(path: str) -> dict:
     """Tick columns (and truth D, terrain, geometry) of one log as numpy arrays."""
     log = open_log(path)
-    cols = Columns([*_FIELDS, "m0", "m1", "m2", "m3", "sat"])
+    cols = Columns([*_FIELDS, "m0", "m1", "m2", "m3", "sat", "law"])
     app = dict(zip(cols.names, cols.append))
     items = [(app[k], p) for k, p in _FIELDS.items()]
     m_app = [app[f"m{i}"] for i in range(4)]
     truth_t, truth = array("d"), Columns(("zx", "zy", "mu", "f_r"))
+    changes: list = []
     for topic, t_ns, data in log.messages(["/rtctl/tick", "/sim/truth"]):
         d = loads(data)
         if topic == "/sim/truth":
@@ -84,11 +88,21 @@ def load(path: str) -> dict:
         for a, v in zip(m_app, m):
             a(NAN if v is None else float(v))
         app["sat"](1.0 if d.get("saturated") else 0.0)
+        st = d.get("state")
+        app["law"](1.0 if st in LAW_STATES else 0.0)
+        if st != (changes[-1][2] if changes else None):
+            changes.append((d["t"], changes[-1][2] if changes else None, st))
     log.check_ours()
     log.check_recovered()
     out = cols.arrays()
     if not out["t"].size:
         raise LogError(f"{path}: no /rtctl/tick records to plot")
+    # ticks without the law (waiting, stopping, stopped) carry zeros: not drawn (no line back to
+    # the origin), their time marked instead
+    idle = out["law"] == 0.0
+    for k in _LAW_ONLY:
+        out[k] = np.where(idle, NAN, out[k])
+    out["changes"] = changes
     out["truth_t"] = np.frombuffer(truth_t) if len(truth_t) else np.zeros(0)
     out.update({f"truth_{k}": v for k, v in truth.arrays().items()})
     meta = log.rtctl_meta()
@@ -141,6 +155,16 @@ def _figure():
     return Figure(figsize=FIGSIZE, dpi=DPI, layout="constrained")
 
 
+def mark_changes(d: dict, *axes) -> None:
+    """A vertical line at each state change: red into FAULT, grey otherwise, named once."""
+    for t, _, to in d.get("changes", ())[1:]:
+        for i, ax in enumerate(axes):
+            ax.axvline(t, color="r" if to == "FAULT" else "0.5", ls="--", lw=0.8)
+            if i == 0:
+                ax.annotate(to, (t, 1.0), xycoords=("data", "axes fraction"), fontsize="x-small",
+                            rotation=90, va="top", ha="right", color="r" if to == "FAULT" else "0.3")
+
+
 def fig6(d: dict):
     """Position and velocity errors of D vs time (paper fig. 6): 2 axes."""
     fig = _figure()
@@ -154,6 +178,7 @@ def fig6(d: dict):
     ax2.plot(t, evy, label=r"$\dot e_y$")
     ax2.set_ylabel("velocity error [m/s]")
     ax2.set_xlabel("t [s]")
+    mark_changes(d, ax1, ax2)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right")
@@ -181,6 +206,7 @@ def fig7(d: dict):
     ax3.axhline(-TAU_MAX, color="r", ls=":", lw=0.8)
     ax3.set_ylabel("motor torque [N m]")
     ax3.set_xlabel("t [s]")
+    mark_changes(d, ax1, ax2, ax3)
     for ax in (ax1, ax2, ax3):
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", ncol=2, fontsize="small")

@@ -22,6 +22,10 @@ TICK_COLS = ("t", "tick", "wake", "compute", "rx", "ry", "pos", "m0", "m1", "m2"
 TOPICS = ("/rtctl/tick", "/rtctl/stats", "/events", "/can/rejected", "/sim/truth")
 
 
+# the states in which the law runs: tracking is measured over their ticks only (the others carry
+# the idle output's zeros)
+LAW_STATES = ("RUNNING", "HOLDING")
+
 def add_arguments(p) -> None:
     p.add_argument("file")
     p.add_argument("--truth", metavar="SIMLOG", help="simulator log with /sim/truth: track the true point D (zx, zy), "
@@ -62,14 +66,16 @@ def _collect(log: LogFile):
             v = d.get("compute_s")
             a_comp(NAN if v is None else v)
             r = d.get("ref")
-            if r:
+            if r and d.get("state") in LAW_STATES:
                 v = r.get("x"); a_rx(NAN if v is None else v)
                 v = r.get("y"); a_ry(NAN if v is None else v)
             else:
                 a_rx(NAN); a_ry(NAN)
             e = d.get("error")
             v = e.get("pos_norm") if e else None
-            a_pos(NAN if v is None else v)
+            st = d.get("state")
+            # a tick without the law (waiting, stopping, stopped) carries zeros: not tracking
+            a_pos(NAN if v is None or st not in LAW_STATES else v)
             m = d.get("motor_torque") or (None, None, None, None)
             v = m[0]; a_m0(NAN if v is None else v)
             v = m[1]; a_m1(NAN if v is None else v)
@@ -77,10 +83,9 @@ def _collect(log: LogFile):
             v = m[3]; a_m3(NAN if v is None else v)
             a_sat(1.0 if d.get("saturated") else 0.0)
             a_aw(1.0 if d.get("anti_windup") else 0.0)
-            st = d.get("state")
             by_state[st] = by_state.get(st, 0) + 1
             if st != prev_state:
-                states.append({"t": d["t"], "from": prev_state, "to": st})
+                states.append({"t_ns": t_ns, "from": prev_state, "to": st})
                 prev_state = st
         elif topic == "/sim/truth":
             truth_lt.append(t_ns)
@@ -206,6 +211,15 @@ def summarize(path: str, truth: str | None = None, settle: float | None = None, 
         by_level[lvl] = by_level.get(lvl, 0) + 1
         if (e.get("level") or 0) >= 4:
             faults.append({"t": (t_ns - t0) / 1e9, "level": lvl, "name": e.get("name"), "message": e.get("message")})
+    # one time base for every event: seconds of the log's clock since the first tick
+    for c in states:
+        c["t"] = (c.pop("t_ns") - t0) / 1e9
+    stop = next((c for c in states if c["to"] in ("FAULT", "STOPPED")), None)
+    s["stop"] = None if stop is None else {
+        "t": stop["t"], "state": stop["to"],
+        "reason": next((f["message"] for f in faults if abs(f["t"] - stop["t"]) < 1e-3), None)
+        or next((e.get("message") for t_ns, e in events if "-> FAULT" in (e.get("message") or "")
+                 or "-> STOPPED" in (e.get("message") or "")), None)}
     s["events"] = {"by_level": by_level, "faults": faults, "state_changes": states,
                    "ticks_by_state": by_state}
     counts = log.topic_counts()
@@ -244,7 +258,10 @@ def format_text(s: dict) -> str:
          + (f" at {s['rate_hz']:.1f} Hz" if s["rate_hz"] else "")
          + (f", {s['missing_ticks']} missing" if s["missing_ticks"] else "")
          + (" [TRUNCATED, recovered]" if s["truncated"] else "")]
-    L.append("  tracking (estimate): " + _track_line(s["tracking"]))
+    L.append("  tracking (estimate): " + _track_line(s["tracking"]) + " (over the ticks the law ran)")
+    if s.get("stop"):
+        st = s["stop"]
+        L.append(f"  stopped: {st['state']} at {st['t']:.3f} s" + (f": {st['reason']}" if st["reason"] else ""))
     if s["tracking_truth"]:
         L.append("  tracking (truth):    " + _track_line(s["tracking_truth"]))
     tq = s["torque"]

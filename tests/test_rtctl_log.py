@@ -123,17 +123,20 @@ def test_summary_reports_the_known_numbers(run):
                          capture_output=True, text=True, check=True)
     s = json.loads(out.stdout)
     ks = range(50, N)
-    t = [known(k)[0] for k in ks]
-    pos = [math.hypot(known(k)[1], known(k)[2]) for k in ks]
+    # tracking over the ticks the law ran (RUNNING): not the waiting, stopping or stopped ones
+    law = [k for k in ks if state(k) == "RUNNING"]
+    t = [known(k)[0] for k in law]
+    pos = [math.hypot(known(k)[1], known(k)[2]) for k in law]
     exp = expected_tracking(pos, t, SETTLE)
     tr = s["tracking"]
-    assert tr["settle_s"] == SETTLE and tr["n"] == N - 50
+    assert tr["settle_s"] == SETTLE and tr["n"] == len(law) == 19800
+    assert s["stop"]["state"] == "FAULT" and s["stop"]["t"] == pytest.approx(19.9)
     assert tr["rms_m"] == pytest.approx(exp["rms"], rel=1e-12)
     assert tr["max_m"] == pytest.approx(exp["max"], rel=1e-12)
     assert tr["settling_time_s"] == pytest.approx(exp["settling"], abs=1e-12)
     assert tr["final_m"] == pytest.approx(exp["final"], rel=1e-12)
     # and against the analytic values: sqrt(0.01^2/2 + 0.005^2/2) once exp(-t) has died out
-    assert tr["rms_m"] == pytest.approx(math.sqrt(0.01 ** 2 / 2 + 0.005 ** 2 / 2), rel=1e-3)
+    assert tr["rms_m"] == pytest.approx(math.sqrt(0.01 ** 2 / 2 + 0.005 ** 2 / 2), rel=3e-3)   # 14.9 periods
     tq = s["torque"]
     motors = np.array([known(k)[3] for k in range(N)])
     assert tq["peak_abs_nm"] == pytest.approx(list(np.abs(motors).max(axis=0)), rel=1e-12)
@@ -167,7 +170,8 @@ def test_summary_against_truth_and_settle_override(run):
     s = summarize(run["path"], truth=run["truth"], settle=1.0, threshold=0.1)
     tt = s["tracking_truth"]
     assert tt["rms_m"] == pytest.approx(0.02, abs=1e-9) and tt["max_m"] == pytest.approx(0.02, abs=1e-9)
-    assert tt["final_m"] == pytest.approx(0.02, abs=1e-9) and tt["settling_time_s"] == 0.0
+    # from the first tick the law ran (0.1 s: before it, waiting for an estimate)
+    assert tt["final_m"] == pytest.approx(0.02, abs=1e-9) and tt["settling_time_s"] == pytest.approx(0.1)
     assert s["tracking"]["settle_s"] == 1.0 and s["tracking"]["threshold_m"] == 0.1
     text = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"], "--truth", run["truth"]],
                           capture_output=True, text=True, check=True).stdout
@@ -551,7 +555,8 @@ def test_logs_written_with_nulls_read_as_before(tmp_path):
     s_new, s_old = summarize(str(new)), summarize(str(old))
     for s in (s_new, s_old):
         s.pop("file"), s["log"].pop("topics"), s["log"].pop("stats_seen"), s["log"].pop("dropped_records")
-    assert s_new == s_old and s_new["tracking"]["n"] == len(ks) - 10
+    # tracking over the RUNNING ticks only (100..1499): not the INIT and WAIT_ESTIMATE ones
+    assert s_new == s_old and s_new["tracking"]["n"] == sum(state(k) == "RUNNING" for k in ks)
     from rtctl_log.plot import load
     a, b = load(str(new)), load(str(old))
     for k in ("t", "pos", "ex", "X", "m0", "wake"):
@@ -565,3 +570,19 @@ def test_logs_written_with_nulls_read_as_before(tmp_path):
             rows[p.stem] = list(csv.DictReader(f))
     assert len(rows["new"]) == len(rows["old"]) == len(ks) and set(rows["new"][0]) == set(rows["old"][0])
     assert rows["new"] == rows["old"]          # the same cells (dicts: column order aside)
+
+
+def test_a_stopped_run_is_drawn_and_summed_over_the_ticks_the_law_ran(run):
+    """Issue 14: the waiting and stopped ticks carry zeros; they are neither drawn (no line back
+    to the origin) nor in the RMS, and the stop is named with its time."""
+    from rtctl_log.plot import fig6, load
+    d = load(run["path"])
+    law = np.array([state(k) == "RUNNING" for k in range(N)])
+    assert np.isnan(d["pos"][~law]).all() and np.isnan(d["rx"][~law]).all() and np.isfinite(d["pos"][law]).all()
+    assert [c[2] for c in d["changes"]] == ["INIT", "WAIT_ESTIMATE", "RUNNING", "FAULT", "STOPPED"]
+    fig = fig6(d)
+    xs = [line.get_xdata()[0] for line in fig.axes[0].get_lines() if len(line.get_xdata()) == 2]
+    assert pytest.approx(19.9) in xs             # the fault, marked
+    text = subprocess.run([PY, "-m", "rtctl_log.main", "summary", run["path"]], capture_output=True, text=True,
+                          check=True).stdout
+    assert "stopped: FAULT at 19.900 s" in text
