@@ -406,7 +406,8 @@ class ControllerNode:
         running = sup.state == RUNNING
         out = self.last_out if running else None
         if out is None:  # the law is not running: zeros and the torque commanded, built by the writer
-            out = (now - sup.t_run0 if sup.t_run0 else 0.0, sup.torque)
+            # the run's time since its START (a lock-step run that began at tick 0 too), 0 before
+            out = (now - sup.t_run0 if sup.t_run0 is not None else 0.0, sup.torque)
         # One hand-off for the tick: its parts as they are (the output and the estimate are not
         # changed after the tick; the writer builds the record) and the frames it sent.
         parts = (out, self.tick_count - 1, STATE_NAMES[sup.state], lateness, compute, self._est_tuple,

@@ -55,7 +55,7 @@ class Supervisor:
         self.torque = ZERO4
         self.estop = False              # latched by an EStop frame or the drives' report
         self.stop_requested = False
-        self.t_run0 = 0.0               # when RUNNING began: the trajectory's time 0
+        self.t_run0: float | None = None   # when RUNNING began: the trajectory's time 0 (None: not yet)
         self.singular_since: float | None = None
         self.ramp_from, self.ramp_t0 = ZERO4, 0.0
         self.invalid_window: list[float] = []   # times of rejected estimate frames (last second)
