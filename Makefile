@@ -28,7 +28,9 @@ test-vcan: $(STAMP)
 	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
 
 # CI's share of that tier: SocketCAN itself, can-utils on our traffic, one lock-step HIL run
-# over vcan0 (the whole tier takes 15+ min under QEMU's emulation, beyond CI's budget)
+# over vcan0. The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
+# 10 of them the cangen flood test, which stalls there (a random frame forges one of ours by
+# chance over that long a run: issue 15) and 13 the rest.
 VCAN_CI := tests/test_vcan_smoke.py \
 	tests/test_canutils_peers.py::test_candump_record_decodes_with_the_dbc_and_replays \
 	'tests/test_hil.py::test_lockstep_paper_equals_in_process_with_the_wire_modelled[vcan0]'
