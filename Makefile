@@ -20,20 +20,22 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/rtctl demo
 
+# the whole native suite: what does not run on the wall clock two at a time (pytest-xdist: the
+# lock-step pairs and CLI runs mostly wait on each other), then the real-time tests alone
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 -m "not realtime"
+	$(BIN)/python -m pytest -q -m realtime
 
 # the SocketCAN tier: a Debian kernel with vcan0 under QEMU (needs root for apt, see README)
 test-vcan: $(STAMP)
 	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
 
-# CI's share of that tier: SocketCAN itself, can-utils on our traffic, one lock-step HIL run
-# over vcan0. The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
+# CI's share of that tier: SocketCAN itself, and can-utils on a lock-step HIL run's traffic over
+# vcan0 (candump records it, cantools decodes it, canplayer replays it). The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
 # 10 of them the cangen flood test, which stalls there (a random frame forges one of ours by
 # chance over that long a run: issue 15) and 13 the rest.
 VCAN_CI := tests/test_vcan_smoke.py \
-	tests/test_canutils_peers.py::test_candump_record_decodes_with_the_dbc_and_replays \
-	'tests/test_hil.py::test_lockstep_paper_equals_in_process_with_the_wire_modelled[vcan0]'
+	tests/test_canutils_peers.py::test_candump_record_decodes_with_the_dbc_and_replays
 test-vcan-ci: $(STAMP)
 	tools/vcan_qemu.sh --timeout 900 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan $(VCAN_CI)
 
