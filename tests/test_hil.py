@@ -69,7 +69,7 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     run = Run(tmp_path, "circle", transport, sets=["duration_s=12", "settle_s=8", STALL_TOLERANT],
               sim_mode="realtime", ctl_args=["--duration", "10"])
     ctl, sim = run.wait()
-    gaps, longest_gap_s, n_received = estimate_gaps(run)
+    gaps, longest_gap_s, n_received, n_sent = estimate_gaps(run)
     # --duration ends under control: held at the run's end (issue 14), no fault
     if not (ctl["state"] == "HOLDING" and ctl["fault"] == "NONE"):   # say what stopped it, and whose stall it was
         pytest.fail(f"controller {ctl}\nits last events {[m['message'] for _, m in messages(run.ctl_log, '/events')][-5:]}\n"
@@ -78,7 +78,11 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
                         "frames_rx", "rejects", "tx_errors", "log_dropped", "log_queue_peak")}))
     if longest_gap_s > 0.05:
         warnings.warn(f"a host stall: no estimate for {longest_gap_s * 1e3:.0f} ms (the default watchdog trips at 50 ms)\n{gaps}")
-    assert n_received > 0.9 * 10 * 500          # the estimates arrived at their rate (sets of 500 Hz)
+    # the estimates arrived at the rate they were sent: sets of 500 Hz, or what a simulator the host
+    # kept from real time managed (its 12 s against the controller's 10)
+    if n_sent < 0.9 * 12 * 500:
+        warnings.warn(f"the simulator fell behind real time: {n_sent} estimate sets in 12 s\n{gaps}")
+    assert n_received > 0.9 * min(10 * 500, n_sent * 10 / 12), gaps
     assert isinstance(ctl["overruns"], int)
     ticks = [m for _, m in messages(run.ctl_log, "/rtctl/tick")]
     assert len(ticks) > 4000
@@ -101,11 +105,11 @@ def test_realtime_run_tracks_and_reports_its_overruns(tmp_path, transport):
     assert max(errors) < 0.3
 
 
-def estimate_gaps(run) -> tuple[str, float, int]:
+def estimate_gaps(run) -> tuple[str, float, int, int]:
     """The longest waits between EstimateTime frames, sent (the simulator's record, in its tick
     time) and received (the controller's, wall time), with when they ended: what a stale-estimate
     fault needs to say which side stalled. Returns that text, the longest wait the controller
-    saw (s) and how many it received."""
+    saw (s), how many it received and how many the simulator sent."""
     from rtctl.can.codec import Codec
     tid = Codec.from_dbc().frame_id("EstimateTime")
 
@@ -117,7 +121,7 @@ def estimate_gaps(run) -> tuple[str, float, int]:
                      + ", ".join(f"{g * 1e3:.1f} at {t:.2f}" for g, t in reversed(gs[-3:]))
                      for who, (gs, n) in (("sent by the simulator", sent), ("received by the controller", received)))
     rx_gaps, n_rx = received
-    return text, rx_gaps[-1][0] if rx_gaps else math.inf, n_rx
+    return text, rx_gaps[-1][0] if rx_gaps else math.inf, n_rx, sent[1]
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
