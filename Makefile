@@ -30,12 +30,11 @@ test: $(STAMP)
 test-vcan: $(STAMP)
 	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
 
-# CI's share of that tier: SocketCAN itself, and can-utils on a lock-step HIL run's traffic over
-# vcan0 (candump records it, cantools decodes it, canplayer replays it). The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
+# CI's share of that tier: SocketCAN itself and can-utils against python-can on vcan0 (1 min of
+# tests, 3.5 min with can-utils on a lock-step run's traffic too: beyond what the budget leaves). The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
 # 10 of them the cangen flood test, which stalls there (a random frame forges one of ours by
 # chance over that long a run: issue 15) and 13 the rest.
-VCAN_CI := tests/test_vcan_smoke.py \
-	tests/test_canutils_peers.py::test_candump_record_decodes_with_the_dbc_and_replays
+VCAN_CI := tests/test_vcan_smoke.py
 test-vcan-ci: $(STAMP)
 	tools/vcan_qemu.sh --timeout 900 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan $(VCAN_CI)
 
