@@ -26,9 +26,11 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 -m "not realtime"
 	$(BIN)/python -m pytest -q -m realtime
 
-# the SocketCAN tier: a Debian kernel with vcan0 under QEMU (needs root for apt, see README)
+# the SocketCAN tier: a Debian kernel with vcan0 under QEMU (needs root for apt, see README); its
+# files named, since importing every test module under emulation alone takes minutes
 test-vcan: $(STAMP)
-	tools/vcan_qemu.sh --timeout 1200 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan tests/
+	tools/vcan_qemu.sh --timeout 1800 $(BIN)/python -m pytest -q -p no:cacheprovider -m vcan \
+		tests/test_vcan_smoke.py tests/test_canutils_peers.py tests/test_hil.py tests/test_live.py
 
 # CI's share of that tier: SocketCAN itself and can-utils against python-can on vcan0 (1 min of
 # tests, 3.5 min with can-utils on a lock-step run's traffic too: beyond what the budget leaves). The whole tier is beyond CI's budget under QEMU's emulation: 23 min on 2026-12-16,
