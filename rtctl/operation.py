@@ -123,8 +123,8 @@ class OperatedTrajectory:
         for i in (2, 4, 6):
             if math.hypot(r[i], r[i + 1]) > 1e-9:
                 return math.atan2(r[i + 1], r[i])
-        r = self.base.sample(1e-3)      # at rest with all derivatives zero: where it goes first
-        return math.atan2(r[1] - self.base.sample(0.0)[1], r[0] - self.base.sample(0.0)[0])
+        q = self.base.sample(1e-3)      # at rest with all derivatives zero: where it goes first
+        return math.atan2(q[1] - r[1], q[0] - r[0])
 
     def sample(self, t: float):
         if self.plain:

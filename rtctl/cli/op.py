@@ -74,16 +74,15 @@ def operate(bus, codec, command: str, trajectory: int = 0, timeout: float = 2.0,
 def run(args) -> int:
     from ..can.bus import BusConfigError, make_bus, scenario_bus_config
     from ..can.codec import DEFAULT_DBC, Codec
-    from ..config import Scenario, load_scenario
+    from ..config import load_scenario
     from ..configio import ConfigError
     from .common import scenario_path
     try:
-        scenario = load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)], cls=None)
+        scenario = load_scenario(scenario_path(args.scenario), [*args.overrides, *dbc_overrides(args)])
         cfg = scenario_bus_config(scenario.bus, args.interface, args.channel)
     except (ConfigError, BusConfigError) as exc:
         print(f"rtctl op: error: {exc}", file=sys.stderr)
         return 2
-    assert isinstance(scenario, Scenario)
     codec = Codec.from_dbc(scenario.bus.dbc or DEFAULT_DBC)
     try:
         bus = make_bus(cfg)
